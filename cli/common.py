@@ -67,9 +67,10 @@ def progress(enabled: bool = True):
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                    TimeRemainingColumn(), console=Console(stderr=True), disable=not enabled,
-                    transient=True)
+    return Progress(
+        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+        TimeRemainingColumn(), console=Console(stderr=True), disable=not enabled, transient=True,
+    )
 
 
 def parse_xy(s: str) -> tuple[float, float]:

@@ -70,7 +70,9 @@ def validate(obj: ObjectModel) -> None:
             "model (the CM lies on the axis CG and cannot rock); choose x_cm != radius"
         )
     if obj.z_cm <= 0:
-        raise ObjectError(f"{obj.name}: field 'z_cm' must be > 0 (CM above the base), got {obj.z_cm}")
+        raise ObjectError(
+            f"{obj.name}: field 'z_cm' must be > 0 (CM above the base), got {obj.z_cm}"
+        )
     if obj.z_cm >= obj.apex_height:
         raise ObjectError(
             f"{obj.name}: field 'z_cm' = {obj.z_cm} must be below apex_height = {obj.apex_height}"

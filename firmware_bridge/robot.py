@@ -1,0 +1,159 @@
+"""The robot role: one interface, backends registered by name and picked by config.
+
+A robot holds the control point C (caging) or one cable anchor. The robot service turns the
+planner's setpoints into the firmware's language through a backend of this interface; the type
+of each robot (`sim`, `px4`, `ur`, ...) is a config value. A new robot type is a new module in
+`firmware_bridge/robots/` that decorates its class with `@register("name")`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import pkgutil
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+class RobotError(RuntimeError):
+    """A robot refused or failed a request; the message says what to fix."""
+
+
+class SetpointRejected(RobotError):
+    """A setpoint that must never reach the firmware (NaN, outside the geofence, too fast)."""
+
+
+@dataclass
+class Setpoint:
+    """A position target in the world frame with velocity/acceleration feed-forward.
+
+    t_meas: monotonic time of the measurement the setpoint was computed from;
+    deadline: monotonic time after which it must not be executed."""
+
+    position: np.ndarray
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    t_meas: float = 0.0
+    deadline: float = math.inf
+
+
+@dataclass
+class RobotState:
+    """What a robot reports: where its attachment point (TCP, vehicle + offset) is."""
+
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    mode: str = ""
+    ok: bool = True
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Limits:
+    """Geofence (axis-aligned box, world frame) and speed limit of one robot."""
+
+    fence_min: np.ndarray = field(default_factory=lambda: np.full(3, -np.inf))
+    fence_max: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
+    max_speed: float = math.inf
+
+    def check(self, sp: Setpoint) -> None:
+        """Raise SetpointRejected unless the setpoint is finite, inside the fence and the speed
+        limit."""
+        for name in ("position", "velocity", "acceleration"):
+            v = np.asarray(getattr(sp, name), dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise SetpointRejected(f"setpoint {name} is not a finite 3-vector: {v!r}")
+        p = np.asarray(sp.position, dtype=float)
+        if np.any(p < self.fence_min) or np.any(p > self.fence_max):
+            raise SetpointRejected(
+                f"setpoint {p.round(3).tolist()} is outside the geofence "
+                f"{self.fence_min.tolist()}..{self.fence_max.tolist()}"
+            )
+        speed = float(np.linalg.norm(sp.velocity))
+        if speed > self.max_speed:
+            raise SetpointRejected(f"setpoint speed {speed:.3f} m/s exceeds {self.max_speed} m/s")
+
+
+class Robot(ABC):
+    """One robot. Methods are async because every real backend talks to firmware."""
+
+    type_name: str = ""
+
+    def __init__(self, robot_id: str, config: Mapping[str, Any]) -> None:
+        self.robot_id = robot_id
+        self.config = dict(config)
+        self.limits = Limits(
+            fence_min=np.asarray(config.get("fence_min", [-np.inf] * 3), dtype=float),
+            fence_max=np.asarray(config.get("fence_max", [np.inf] * 3), dtype=float),
+            max_speed=float(config.get("max_speed", math.inf)),
+        )
+
+    @abstractmethod
+    async def connect(self) -> None:
+        """Reach the firmware and wait until it is healthy."""
+
+    @abstractmethod
+    async def prepare(self, start: Setpoint) -> None:
+        """Bring the robot to the start of the gait (take off, move to the start pose)."""
+
+    @abstractmethod
+    async def send(self, sp: Setpoint) -> None:
+        """Execute one setpoint; call `self.limits.check(sp)` before anything reaches firmware."""
+
+    @abstractmethod
+    async def hold(self) -> None:
+        """Stop where it is (arm: servo stop; quadrotor: position hold)."""
+
+    @abstractmethod
+    async def finish(self) -> None:
+        """End of run or long silence: land and disarm, or stop the arm program."""
+
+    @abstractmethod
+    async def state(self) -> RobotState:
+        """The latest measured state."""
+
+    async def close(self) -> None:  # noqa: B027 - optional hook, most backends need nothing
+        """Release connections."""
+
+
+_REGISTRY: dict[str, type[Robot]] = {}
+
+
+def register(name: str) -> Callable[[type[Robot]], type[Robot]]:
+    """Class decorator: make a Robot backend available under `name`."""
+
+    def deco(cls: type[Robot]) -> type[Robot]:
+        cls.type_name = name
+        _REGISTRY[name] = cls
+        return cls
+
+    return deco
+
+
+def _discover() -> None:
+    import firmware_bridge.robots as pkg
+
+    for info in pkgutil.iter_modules(pkg.__path__):
+        importlib.import_module(f"firmware_bridge.robots.{info.name}")
+
+
+def robot_types() -> list[str]:
+    _discover()
+    return sorted(_REGISTRY)
+
+
+def create_robot(type_name: str, robot_id: str, config: Mapping[str, Any]) -> Robot:
+    """The backend registered as `type_name`, built from its config section."""
+    _discover()
+    try:
+        cls = _REGISTRY[type_name]
+    except KeyError:
+        raise RobotError(
+            f"unknown robot type '{type_name}'; available: {', '.join(sorted(_REGISTRY))}"
+        ) from None
+    return cls(robot_id, config)
