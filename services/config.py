@@ -1,0 +1,251 @@
+"""One TOML file per deployment: the object, the setting, the bus, and per service its kind,
+backend or robot type and parameters. Validated on load; an error names the field.
+
+    [deployment]  name, setting, object, nutation_deg, heading_deg
+    [bus]         router = "tcp/127.0.0.1:7447"
+    [gait]        passed to planner.gait.GaitConfig
+    [services.<name>]  kind = router|sim|estimator|planner|robot|logger, backend, robot_type,
+                       robot_id, restart, [services.<name>.params] (checked per kind)
+
+The router endpoint may be overridden by the environment (RW_ROUTER) and the run directory
+(where the logger and sim robots write) by RW_RUN_DIR, so tests and `rockwalk sitl` can run on
+a free port without editing the file.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from services.bus import DEFAULT_ROUTER, BusConfig
+
+KINDS = ("router", "sim", "estimator", "planner", "robot", "logger")
+
+
+class ConfigError(ValueError):
+    """A deployment file that cannot run; the message names the file and the field."""
+
+
+class _S(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    pass
+
+
+class DeploymentSection(_S):
+    name: str = "rockwalk"
+    setting: str = "single-arm-caging"
+    object: str = "large-steel"
+    nutation_deg: float = 25.0
+    heading_deg: float = 0.0
+    team: dict[str, Any] = msgspec.field(default_factory=dict)
+
+
+class BusSection(_S):
+    router: str = DEFAULT_ROUTER
+
+
+class RouterParams(_S):
+    pass
+
+
+class SimParams(_S):
+    """The SITL world. world: dae (the 3D DAE at rate_hz in real time)."""
+
+    world: str = "dae"
+    rate_hz: float = 1000.0
+    truth_hz: float = 200.0
+    imu_hz: float = 200.0
+    mocap_hz: float = 100.0
+    c_spin: float = 0.0
+    seed: int = 0
+    robot_stale_s: float = 0.1
+    fall_nutation_deg: float = 80.0
+
+
+class EstimatorParams(_S):
+    """backend: truth (pass-through of the sim's ground truth, SITL only) or filter
+    (estimator.ObjectEstimator on IMU + mocap)."""
+
+    rate_hz: float = 200.0
+    stale_s: float = 0.2
+
+
+class PlannerParams(_S):
+    deadline_s: float = 0.05
+    stale_s: float = 0.2
+    abort_after_s: float = 2.0
+    status_hz: float = 5.0
+    autostart: bool = False
+
+
+class RobotParams(_S):
+    """The robot service's watchdog and limits, and the backend's own parameters (`backend`
+    table, passed to the Robot constructor as its config)."""
+
+    rate_hz: float = 250.0
+    hold_after_s: float = 0.3
+    finish_after_s: float = 3.0
+    fence_min: list[float] = msgspec.field(default_factory=lambda: [-50.0, -50.0, 0.0])
+    fence_max: list[float] = msgspec.field(default_factory=lambda: [50.0, 50.0, 10.0])
+    max_speed: float = 3.0
+    backend: dict[str, Any] = msgspec.field(default_factory=dict)
+
+
+class LoggerParams(_S):
+    out: str = "run.mcap"
+    chunk_kb: int = 256
+    rotate_mb: float = 1024.0
+    flush_s: float = 0.5
+    viz_hz: float = 20.0
+
+
+PARAMS: dict[str, type[_S]] = {
+    "router": RouterParams, "sim": SimParams, "estimator": EstimatorParams,
+    "planner": PlannerParams, "robot": RobotParams, "logger": LoggerParams,
+}
+BACKENDS: dict[str, tuple[str, ...]] = {
+    "router": ("embedded",), "sim": ("dae",), "estimator": ("truth", "filter"),
+    "planner": ("gait",), "robot": ("",), "logger": ("mcap",),
+}
+
+
+class ServiceSection(_S):
+    kind: str
+    backend: str = ""
+    robot_type: str = ""
+    robot_id: str = ""
+    restart: bool = True
+    params: dict[str, Any] = msgspec.field(default_factory=dict)
+
+
+class Service:
+    """One validated service entry."""
+
+    def __init__(self, name: str, sec: ServiceSection, params: Any) -> None:
+        self.name = name
+        self.kind = sec.kind
+        self.backend = sec.backend
+        self.robot_type = sec.robot_type
+        self.robot_id = sec.robot_id
+        self.restart = sec.restart
+        self.params = params
+
+
+class Deployment:
+    """A validated deployment file."""
+
+    def __init__(self, path: Path, deployment: DeploymentSection, bus: BusSection,
+                 gait: dict[str, Any], services: dict[str, Service]) -> None:
+        self.path = path
+        self.deployment = deployment
+        self.bus_section = bus
+        self.gait = gait
+        self.services = services
+
+    @property
+    def router(self) -> str:
+        return os.environ.get("RW_ROUTER") or self.bus_section.router
+
+    def bus(self, mode: str = "client") -> BusConfig:
+        if mode == "router":
+            return BusConfig(mode="router", connect=[], listen=[self.router])
+        return BusConfig(mode=mode, connect=[self.router])
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(os.environ.get("RW_RUN_DIR") or ".")
+
+    def robots(self) -> list[Service]:
+        return [s for s in self.services.values() if s.kind == "robot"]
+
+    def service(self, name: str) -> Service:
+        try:
+            return self.services[name]
+        except KeyError:
+            raise ConfigError(
+                f"{self.path}: no service '{name}'; services: {', '.join(self.services)}"
+            ) from None
+
+    def load_object(self):
+        from dynamics.object import ObjectError, load_object
+
+        try:
+            return load_object(self.deployment.object)
+        except ObjectError as e:
+            raise ConfigError(f"{self.path}: deployment.object: {e}") from None
+
+    @property
+    def nutation(self) -> float:
+        return math.radians(self.deployment.nutation_deg)
+
+
+def _convert(data: Any, t: type, where: str) -> Any:
+    try:
+        return msgspec.convert(data, t)
+    except msgspec.ValidationError as e:
+        msg = str(e).replace("$.", f"{where}.").replace("`$`", f"`{where}`")
+        raise ConfigError(msg) from None
+
+
+def load_deployment(path: str | Path) -> Deployment:
+    """Read and validate a deployment TOML file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"deployment file {path} does not exist")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    unknown = set(raw) - {"deployment", "bus", "gait", "services"}
+    if unknown:
+        raise ConfigError(f"{path}: unknown top-level table(s) {sorted(unknown)}; expected "
+                          "deployment, bus, gait, services")
+    dep = _convert(raw.get("deployment", {}), DeploymentSection, f"{path}: deployment")
+    bus = _convert(raw.get("bus", {}), BusSection, f"{path}: bus")
+    if not bus.router.startswith("tcp/"):
+        raise ConfigError(f"{path}: bus.router must be an explicit tcp/HOST:PORT endpoint, "
+                          f"got '{bus.router}'")
+    services: dict[str, Service] = {}
+    for name, sraw in (raw.get("services") or {}).items():
+        where = f"{path}: services.{name}"
+        sec = _convert(sraw, ServiceSection, where)
+        if sec.kind not in KINDS:
+            raise ConfigError(f"{where}.kind: '{sec.kind}' is not one of {', '.join(KINDS)}")
+        if sec.kind != "robot":
+            sec.backend = sec.backend or BACKENDS[sec.kind][0]
+            if sec.backend not in BACKENDS[sec.kind]:
+                raise ConfigError(f"{where}.backend: '{sec.backend}' is not one of "
+                                  f"{', '.join(BACKENDS[sec.kind])}")
+        else:
+            if not sec.robot_type:
+                raise ConfigError(f"{where}.robot_type: required for a robot service")
+            if not sec.robot_id:
+                raise ConfigError(f"{where}.robot_id: required for a robot service")
+            from firmware_bridge.robot import robot_types
+
+            if sec.robot_type not in robot_types():
+                raise ConfigError(f"{where}.robot_type: '{sec.robot_type}' is not one of "
+                                  f"{', '.join(robot_types())}")
+        params = _convert(sec.params, PARAMS[sec.kind], f"{where}.params")
+        services[name] = Service(name, sec, params)
+    if not services:
+        raise ConfigError(f"{path}: no [services.*] tables")
+    ids = [s.robot_id for s in services.values() if s.kind == "robot"]
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"{path}: two robot services share a robot_id: {ids}")
+    return Deployment(path, dep, bus, dict(raw.get("gait") or {}), services)
+
+
+def with_robot_type(text: str, robot_type: str) -> str:
+    """A deployment text with every robot's robot_type replaced (rockwalk sitl --robot-type)."""
+    raw = tomllib.loads(text)
+    import tomli_w
+
+    for s in (raw.get("services") or {}).values():
+        if s.get("kind") == "robot":
+            s["robot_type"] = robot_type
+    return tomli_w.dumps(raw)

@@ -1,0 +1,71 @@
+"""The estimator service: the object state on `rw/1/object/state`.
+
+backend `truth` (SITL only): the sim's ground truth passed through with its measurement time, so
+the rest of the system can be developed and timed before the filter; backend `filter`:
+estimator.ObjectEstimator fed by `rw/1/sensor/imu/*`, `rw/1/sensor/mocap/*` and the robots'
+states (C), its state published at each IMU sample.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from services.base import ServiceBase
+from services.messages import ImuMsg, Keys, MocapMsg, ObjectStateMsg, RobotStateMsg, SimTruthMsg
+
+
+def _l(v) -> list[float]:
+    return [float(x) for x in v]
+
+
+class EstimatorService(ServiceBase):
+    kind = "estimator"
+    tick_hz = 50.0
+
+    def __init__(self, dep, svc) -> None:
+        super().__init__(dep, svc)
+        self.p = svc.params
+        self.backend = svc.backend
+        self.est = None
+        self.team = None
+        self.robot_pos: dict[str, np.ndarray] = {}
+        self.t_last_in = time.monotonic()
+
+    def setup(self) -> None:
+        if self.backend == "truth":
+            self.bus.subscribe(Keys.SIM_TRUTH, self.enqueue)
+            return
+        from estimator import ObjectEstimator  # type: ignore[attr-defined]
+
+        self.est = ObjectEstimator(self.dep.load_object(), None)
+        self.bus.subscribe("rw/1/sensor/imu/*", self.enqueue)
+        self.bus.subscribe("rw/1/sensor/mocap/*", self.enqueue)
+        self.bus.subscribe("rw/1/robot/*/state", self.enqueue)
+
+    def handle(self, key: str, msg) -> None:
+        self.t_last_in = time.monotonic()
+        if isinstance(msg, SimTruthMsg):
+            self.bus.put(Keys.OBJECT_STATE, ObjectStateMsg(
+                t_meas=msg.t_meas, q=msg.q, qd=msg.qd, G=msg.G, D=msg.D, C=msg.C,
+                energy=msg.energy, energy_osc=msg.energy_osc, energy_std=0.0,
+                valid=not msg.fell, source="truth"))
+        elif isinstance(msg, ImuMsg):
+            self.est.push_imu(msg)
+            self._publish(msg.t_meas)
+        elif isinstance(msg, MocapMsg):
+            self.est.push_mocap(msg)
+        elif isinstance(msg, RobotStateMsg):
+            self.robot_pos[msg.robot_id] = np.array(msg.position)
+
+    def _publish(self, t: float) -> None:
+        s = self.est.state(t)
+        self.bus.put(Keys.OBJECT_STATE, ObjectStateMsg(
+            t_meas=t, q=_l(s.q), qd=_l(s.qd), G=_l(s.G), D=_l(s.D), C=_l(s.C),
+            energy=float(s.energy), energy_osc=float(s.energy_osc),
+            energy_std=float(s.energy_std), valid=bool(s.valid), source="filter"))
+
+    def tick(self, now: float) -> None:
+        if now - self.t_last_in > self.p.stale_s:
+            self.count("stale_ticks")

@@ -1,0 +1,182 @@
+"""MCAP files of the bus: self-describing (every channel has its message encoding and schema),
+zstd chunks, rotation by size, crash-safe, and the readers analysis/ and replay use.
+
+Crash safety: the writer ends a chunk and flushes the file at least every `flush_s` seconds and
+whenever a chunk is full, so after a SIGKILL at most the chunk in progress is lost; the file then
+lacks its summary and footer, which the seeking reader needs, so `iter_messages` falls back to
+the streaming reader (that stops at the torn tail) and `recover` rewrites such a file into a
+complete one.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import NamedTuple
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from services.messages import json_schema, schema_name, type_for_key
+
+RAW_SCHEMA = json.dumps({"title": "rw.Raw", "type": "object",
+                         "description": "a key without a declared schema"}).encode()
+
+
+class LogMessage(NamedTuple):
+    topic: str
+    schema: str
+    log_time_ns: int
+    data: bytes
+
+
+class McapLog:
+    """Append bus messages to MCAP, one channel per key, rotating at `rotate_bytes`."""
+
+    def __init__(self, path: str | Path, chunk_bytes: int = 256 * 1024,
+                 rotate_bytes: int = 1 << 30, flush_s: float = 0.5) -> None:
+        self.base = Path(path)
+        self.base.parent.mkdir(parents=True, exist_ok=True)
+        self.chunk_bytes = chunk_bytes
+        self.rotate_bytes = rotate_bytes
+        self.flush_s = flush_s
+        self.index = 0
+        self.files: list[Path] = []
+        self.count = 0
+        self._open()
+
+    def _path(self) -> Path:
+        if self.index == 0:
+            return self.base
+        return self.base.with_name(f"{self.base.stem}.{self.index:03d}{self.base.suffix}")
+
+    def _open(self) -> None:
+        path = self._path()
+        self.files.append(path)
+        self._f = open(path, "wb")  # noqa: SIM115 - kept open for the writer's life
+        self._w = Writer(self._f, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library="rockwalk")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._t_flush = time.monotonic()
+
+    def _channel(self, topic: str, schema: str, schema_data: bytes, encoding: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(schema)
+            if sid is None:
+                sid = self._schemas[schema] = self._w.register_schema(
+                    schema, "jsonschema", schema_data)
+            cid = self._channels[topic] = self._w.register_channel(topic, encoding, sid)
+        return cid
+
+    def write_bus(self, key: str, data: bytes, log_time_ns: int) -> None:
+        """A wire message of the bus, untouched, on the channel of its key."""
+        t = type_for_key(key)
+        if t is None:
+            cid = self._channel(key, "rw.Raw", RAW_SCHEMA, "json")
+        else:
+            cid = self._channel(key, schema_name(t), json_schema(t), "json")
+        self._add(cid, data, log_time_ns)
+
+    def write(self, topic: str, schema: str, schema_data: bytes, data: bytes,
+              log_time_ns: int) -> None:
+        """A message of a given JSON schema (the Foxglove visual topics)."""
+        self._add(self._channel(topic, schema, schema_data, "json"), data, log_time_ns)
+
+    def _add(self, cid: int, data: bytes, log_time_ns: int) -> None:
+        self._w.add_message(cid, log_time=log_time_ns, data=data, publish_time=log_time_ns,
+                            sequence=self.count & 0xFFFFFFFF)
+        self.count += 1
+        if self.count % 512 == 0:
+            self.maybe_flush()
+
+    def maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._t_flush >= self.flush_s:
+            self._w.flush()
+            self._t_flush = now
+            if self._f.tell() >= self.rotate_bytes:
+                self._w.finish()
+                self._f.close()
+                self.index += 1
+                self._open()
+
+    def close(self) -> None:
+        self._w.finish()
+        self._f.close()
+
+
+def _stream(path: Path) -> Iterator[tuple[str, Schema | None, Channel, Message]]:
+    """Records of a possibly torn file, in file order, until the tail that cannot be read."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    with open(path, "rb") as f:
+        reader = StreamReader(f, skip_magic=False)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    ch = channels.get(rec.channel_id)
+                    if ch is not None:
+                        yield "ok", schemas.get(ch.schema_id), ch, rec
+        except (McapError, EOFError, ValueError, KeyError, OSError) as e:  # the torn tail
+            yield f"truncated: {type(e).__name__}: {e}", None, None, None  # type: ignore[misc]
+        except Exception as e:  # noqa: BLE001 - zstd errors of a torn chunk
+            yield f"truncated: {type(e).__name__}: {e}", None, None, None  # type: ignore[misc]
+
+
+def is_complete(path: str | Path) -> bool:
+    """Whether the file ends with the MCAP magic (finished, with summary and footer)."""
+    p = Path(path)
+    with open(p, "rb") as f:
+        f.seek(0, 2)
+        if f.tell() < 16:
+            return False
+        f.seek(-8, 2)
+        return f.read(8) == b"\x89MCAP0\r\n"
+
+
+def iter_messages(path: str | Path) -> Iterator[LogMessage]:
+    """Every message of a log, complete or torn, in file order."""
+    for status, schema, ch, msg in _stream(Path(path)):
+        if status != "ok":
+            return
+        yield LogMessage(ch.topic, schema.name if schema else "", msg.log_time, msg.data)
+
+
+def recover(path: str | Path, out: str | Path) -> dict:
+    """Rewrite a (torn) MCAP file into a complete one; returns what was kept."""
+    path, out = Path(path), Path(out)
+    n = 0
+    tail = "complete"
+    with open(out, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="", library="rockwalk recover")
+        sids: dict[int, int] = {}
+        cids: dict[int, int] = {}
+        for status, schema, ch, msg in _stream(path):
+            if status != "ok":
+                tail = status
+                break
+            if ch.id not in cids:
+                sid = 0
+                if schema is not None:
+                    if schema.id not in sids:
+                        sids[schema.id] = w.register_schema(schema.name, schema.encoding,
+                                                            schema.data)
+                    sid = sids[schema.id]
+                cids[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid,
+                                                 dict(ch.metadata))
+            w.add_message(cids[ch.id], log_time=msg.log_time, data=msg.data,
+                          publish_time=msg.publish_time, sequence=msg.sequence)
+            n += 1
+        w.finish()
+    return {"messages": n, "channels": len(cids), "tail": tail, "out": str(out)}

@@ -1,0 +1,181 @@
+"""The planner service: planner.gait.Gait on the estimated object state, one setpoint stream per
+robot through planner.allocation.allocate, commands as queryables.
+
+Each object state (`rw/1/object/state`) updates the gait and, at once, the C target sampled at
+the current time is allocated to the robots and published on `rw/1/robot/<id>/setpoint` with the
+state's measurement time and a deadline `deadline_s` ahead. Commands: queryables
+`rw/1/ctl/planner/<cmd>` (start, stop, abort, heading {deg}, waypoint {x, y}, circle {radius},
+status), answered with the gait's own dict. Safety: while the state is stale (`stale_s`) no
+setpoint goes out (the robots hold on their watchdogs); after `abort_after_s` the gait aborts.
+The gait is built at the first valid state with C where it is measured, so a restarted planner
+never moves C back to where the run started.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from dynamics import dae
+from dynamics.state import ObjectState
+from services.base import ServiceBase
+from services.bus import query_args, reply_json
+from services.messages import GaitEventMsg, GaitStatusMsg, Keys, ObjectStateMsg, SetpointMsg
+
+COMMANDS = ("start", "stop", "abort", "heading", "waypoint", "circle", "status")
+QUERY = "__query__"
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, (str, int, float, bool)) or v is None:
+        return v
+    return str(v)
+
+
+class PlannerService(ServiceBase):
+    kind = "planner"
+    tick_hz = 50.0
+
+    def __init__(self, dep, svc) -> None:
+        super().__init__(dep, svc)
+        self.p = svc.params
+        self.obj = dep.load_object()
+        self.params = np.array(self.obj.params, float)
+        self.gait = None
+        self.team = None
+        self.seq = 0
+        self.n_events = 0
+        self.t_state = -math.inf
+        self.last_state: ObjectState | None = None
+        self.t_status = 0.0
+        self.stale = False
+        self.heading = math.radians(dep.deployment.heading_deg)
+
+    def setup(self) -> None:
+        from services.layout import team
+
+        self.team = team(self.dep)
+        self.bus.subscribe(Keys.OBJECT_STATE, self.enqueue)
+        for cmd in COMMANDS:
+            self.bus.queryable(Keys.ctl("planner", cmd),
+                               lambda q, c=cmd: self.queue.put((QUERY, (c, q))))
+
+    def _make_gait(self, state: ObjectState) -> None:
+        from planner.gait import Gait, GaitConfig
+
+        cfg = GaitConfig(**self.dep.gait)
+        self.gait = Gait(self.obj, cfg, np.asarray(state.C, float).copy())
+        self.log.info("gait ready, C at %s", np.round(state.C, 3).tolist())
+
+    # --- messages ----------------------------------------------------------------------------
+    def handle(self, key: str, msg: Any) -> None:
+        if key == QUERY:
+            self._command(*msg)
+            return
+        m: ObjectStateMsg = msg
+        if not m.valid:
+            self.count("invalid_states")
+            return
+        state = ObjectState(t=m.t_meas, q=np.array(m.q), qd=np.array(m.qd), G=np.array(m.G),
+                            D=np.array(m.D), C=np.array(m.C), energy=m.energy,
+                            energy_osc=m.energy_osc, energy_std=m.energy_std, valid=m.valid)
+        if self.gait is None:
+            self._make_gait(state)
+        now = time.monotonic()
+        if now - m.t_meas > self.p.deadline_s:
+            self.deadline_misses += 1  # too old to act on
+            return
+        self.t_state = now
+        self.last_state = state
+        if self.stale:
+            self.log.info("object state fresh again")
+            self.stale = False
+        self.gait.update(state)
+        self._publish_events(m.t_meas)
+        self._setpoints(state, m.t_meas, now)
+
+    def _setpoints(self, state: ObjectState, t_meas: float, now: float) -> None:
+        from planner.allocation import allocate, force_at_c
+
+        c = self.gait.sample(now)
+        y = np.concatenate([state.q, state.qd])
+        ref = np.array([c.position[0], c.position[1], c.velocity[0], c.velocity[1],
+                        c.acceleration[0], c.acceleration[1]])
+        _, lam = dae.accelerations(y, self.params, ref, np.zeros(3), 0.0, 0.0)
+        force = force_at_c(self.obj, state.q, state.qd, lam)
+        targets = allocate(self.team, c, force, self.heading_now())
+        self.seq += 1
+        phase = str(self.gait.phase)
+        for tg in targets:
+            pos, vel = np.asarray(tg.position, float), np.asarray(tg.velocity, float)
+            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+                self.count("nonfinite_targets")  # never put a NaN on the bus
+                continue
+            self.bus.put(Keys.setpoint(tg.id), SetpointMsg(
+                t_meas=t_meas, robot_id=tg.id, position=pos.tolist(), velocity=vel.tolist(),
+                acceleration=[0.0, 0.0, 0.0], deadline=now + self.p.deadline_s,
+                t_pub=time.monotonic(), seq=self.seq, phase=phase))
+
+    def heading_now(self) -> float:
+        st = self.gait.status() if self.gait is not None else {}
+        h = st.get("heading")
+        return float(h) if isinstance(h, (int, float)) and math.isfinite(h) else self.heading
+
+    def _publish_events(self, t: float) -> None:
+        events = self.gait.events
+        while self.n_events < len(events):
+            e = events[self.n_events]
+            self.n_events += 1
+            data = _jsonable({k: v for k, v in e.items() if k not in ("t", "kind")})
+            self.bus.put(Keys.GAIT_EVENT, GaitEventMsg(
+                t_meas=float(e.get("t", t)), kind=str(e.get("kind", "")),
+                step=int(e.get("step", 0) or 0), phase=str(self.gait.phase), data=data))
+
+    def _command(self, cmd: str, query) -> None:
+        now = time.monotonic()
+        try:
+            args = query_args(query)
+            if self.gait is None:
+                answer = {"ok": False, "error": "no object state yet: is the estimator up?"}
+            else:
+                answer = _jsonable(self.gait.command(cmd, now, **args))
+        except (ValueError, TypeError) as e:
+            answer = {"ok": False, "error": str(e)}
+        self.log.info("command %s -> %s", cmd, answer)
+        try:
+            reply_json(query, answer)
+        except Exception as e:  # noqa: BLE001 - the caller may have gone
+            self.log.warning("could not answer %s: %s", cmd, e)
+
+    # --- periodic ----------------------------------------------------------------------------
+    def tick(self, now: float) -> None:
+        if self.gait is None:
+            return
+        silence = now - self.t_state
+        if silence > self.p.stale_s and not self.stale:
+            self.stale = True
+            self.count("stale")
+            self.log.warning("object state stale (%.2f s): no setpoints", silence)
+        if silence > self.p.abort_after_s and str(self.gait.phase) not in ("IDLE", "ABORT"):
+            self.log.warning("object state stale for %.1f s: abort", silence)
+            self.gait.command("abort", now)
+            self.count("aborts")
+        if now - self.t_status >= 1.0 / self.p.status_hz:
+            self.t_status = now
+            st = self.gait.status()
+            self.bus.put(Keys.GAIT_STATUS, GaitStatusMsg(
+                t_meas=now, phase=str(self.gait.phase), steps=int(st.get("steps", 0) or 0),
+                data=_jsonable(st)))

@@ -1,0 +1,127 @@
+"""The robot service: one process per robot, its backend chosen by type (`create_robot`).
+
+It executes the planner's setpoints on `rw/1/robot/<id>/setpoint` and publishes the measured
+state on `rw/1/robot/<id>/state` at `rate_hz`. Safety (DESIGN.md §8): a setpoint past its
+deadline is dropped (deadline miss); a NaN or out-of-fence or too-fast setpoint is rejected and
+counted, it never reaches the backend; the staleness watchdog holds after `hold_after_s`
+without a fresh setpoint and finishes (land / stop) after `finish_after_s`; after finishing, the
+robot ignores setpoints until its service restarts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from firmware_bridge.robot import Robot, RobotError, Setpoint, SetpointRejected, create_robot
+from services.base import ServiceBase
+from services.messages import Keys, RobotStateMsg, SetpointMsg
+
+
+class RobotService(ServiceBase):
+    kind = "robot"
+
+    def __init__(self, dep, svc) -> None:
+        super().__init__(dep, svc)
+        self.p = svc.params
+        self.tick_hz = self.p.rate_hz
+        self.robot_id = svc.robot_id
+        self.loop = asyncio.new_event_loop()
+        self._loop_thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+        self.robot: Robot | None = None
+        self.last_sp_time = -1.0  # monotonic arrival of the last accepted setpoint
+        self.last_sp: SetpointMsg | None = None
+        self.last_sp_recv = 0.0
+        self.watchdog = "idle"  # idle | tracking | hold | finished
+        self.rejected = 0
+
+    def _call(self, coro, timeout: float = 5.0) -> Any:
+        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(timeout)
+
+    def backend_config(self) -> dict[str, Any]:
+        cfg = dict(self.p.backend)
+        cfg.setdefault("fence_min", self.p.fence_min)
+        cfg.setdefault("fence_max", self.p.fence_max)
+        cfg.setdefault("max_speed", self.p.max_speed)
+        if self.svc.robot_type == "sim":
+            cfg.setdefault("state_file", str(self.dep.run_dir / f"robot-{self.robot_id}.json"))
+            if "initial_position" not in cfg:
+                from services.layout import initial_robot_positions
+
+                cfg["initial_position"] = initial_robot_positions(self.dep)[self.robot_id]
+        return cfg
+
+    def setup(self) -> None:
+        self._loop_thread.start()
+        self.robot = create_robot(self.svc.robot_type, self.robot_id, self.backend_config())
+        self._call(self.robot.connect(), timeout=30.0)
+        self.bus.subscribe(Keys.setpoint(self.robot_id), self.enqueue)
+
+    def handle(self, key: str, msg: SetpointMsg) -> None:
+        now = time.monotonic()
+        if msg.robot_id != self.robot_id:
+            self.count("wrong_robot")
+            return
+        if now > msg.deadline:
+            self.deadline_misses += 1
+            return
+        if self.watchdog == "finished":
+            self.count("after_finish")
+            return
+        sp = Setpoint(position=np.array(msg.position), velocity=np.array(msg.velocity),
+                      acceleration=np.array(msg.acceleration), t_meas=msg.t_meas,
+                      deadline=msg.deadline)
+        try:
+            self.robot.limits.check(sp)
+            self._call(self.robot.send(sp))
+        except SetpointRejected as e:
+            self.rejected += 1
+            self.count("rejected")
+            if self.rejected <= 5 or self.rejected % 100 == 0:
+                self.log.warning("rejected setpoint %d: %s", msg.seq, e)
+            return
+        except RobotError as e:
+            self.count("backend_errors")
+            self.log.warning("backend refused setpoint %d: %s", msg.seq, e)
+            return
+        self.last_sp_time = now
+        self.last_sp = msg
+        self.last_sp_recv = now
+        self.watchdog = "tracking"
+
+    def tick(self, now: float) -> None:
+        if self.watchdog in ("tracking", "hold"):
+            silence = now - self.last_sp_time
+            if self.watchdog == "tracking" and silence > self.p.hold_after_s:
+                self.log.warning("no fresh setpoint for %.2f s: hold", silence)
+                self._call(self.robot.hold())
+                self.watchdog = "hold"
+                self.count("holds")
+            elif self.watchdog == "hold" and silence > self.p.finish_after_s:
+                self.log.warning("no fresh setpoint for %.2f s: finish", silence)
+                self._call(self.robot.finish())
+                self.watchdog = "finished"
+                self.count("finishes")
+        st = self._call(self.robot.state())
+        sp = self.last_sp
+        self.bus.put(Keys.robot_state(self.robot_id), RobotStateMsg(
+            t_meas=st.t, robot_id=self.robot_id, position=[float(v) for v in st.position],
+            velocity=[float(v) for v in st.velocity], mode=st.mode, ok=st.ok,
+            holding=self.watchdog in ("hold", "finished"),
+            sp_seq=sp.seq if sp else -1, sp_t_meas=sp.t_meas if sp else 0.0,
+            sp_t_recv=self.last_sp_recv, rejected=self.rejected,
+        ))
+
+    def teardown(self) -> None:
+        if self.robot is None:
+            return
+        try:
+            if self.watchdog != "finished":
+                self._call(self.robot.hold())
+            self._call(self.robot.close())
+        finally:
+            self.loop.call_soon_threadsafe(self.loop.stop)

@@ -1,0 +1,107 @@
+"""The sim service: the SITL world in real time. It steps `sim.world.World` (the 3D DAE at
+`rate_hz`) to the monotonic clock, drives C by the robots' measured states
+(`rw/1/robot/<id>/state` through planner.allocation.c_from_robots), publishes the ground truth
+on the sim-only key `rw/1/sim/truth` and emulated sensors on `rw/1/sensor/imu/object` and
+`rw/1/sensor/mocap/object` (the simulated sensor bridges).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from dynamics.kinematics import body_rotation, euler_rates_to_body
+from services.base import ServiceBase
+from services.messages import ImuMsg, Keys, MocapMsg, RobotStateMsg, SimTruthMsg
+from services.viz import _quat
+from sim.world import World
+
+
+def _l(v) -> list[float]:
+    return [float(x) for x in v]
+
+
+def _wxyz(R: np.ndarray) -> list[float]:
+    q = _quat(R)
+    return [q["w"], q["x"], q["y"], q["z"]]
+
+
+class SimService(ServiceBase):
+    kind = "sim"
+
+    def __init__(self, dep, svc) -> None:
+        super().__init__(dep, svc)
+        self.p = svc.params
+        self.tick_hz = min(self.p.rate_hz, 500.0)
+        self.world: World | None = None
+        self.robot_ids = [s.robot_id for s in dep.robots()]
+        self.robot_pos: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}
+        self.t_next = {"truth": 0.0, "imu": 0.0, "mocap": 0.0}
+        self._prev_vd: tuple[float, np.ndarray] | None = None
+        self.rng = np.random.default_rng(self.p.seed)
+
+    def setup(self) -> None:
+        from planner.allocation import c_from_robots
+        from services.layout import q_start, team
+
+        obj = self.dep.load_object()
+        tm = team(self.dep)
+        order = [r.id for r in tm.robots]
+        self.robot_ids = order
+
+        def c_of(positions: list[np.ndarray]) -> np.ndarray:
+            return np.asarray(c_from_robots(tm, positions)[0], float)
+
+        self.world = World(obj, q_start(self.dep), c_of, dt=1.0 / self.p.rate_hz,
+                           c_spin=self.p.c_spin, t0=time.monotonic(),
+                           fall_nutation=math.radians(self.p.fall_nutation_deg))
+        for rid in order:
+            self.bus.subscribe(Keys.robot_state(rid), self.enqueue)
+
+    def handle(self, key: str, msg: RobotStateMsg) -> None:
+        self.robot_pos[msg.robot_id] = (msg.t_meas, np.array(msg.position),
+                                        np.array(msg.velocity))
+        if all(r in self.robot_pos for r in self.robot_ids):
+            t = min(self.robot_pos[r][0] for r in self.robot_ids)
+            self.world.set_robots(t, [self.robot_pos[r][1] for r in self.robot_ids],
+                                  [self.robot_pos[r][2] for r in self.robot_ids])
+
+    def tick(self, now: float) -> None:
+        w = self.world
+        behind = now - w.t
+        w.advance(now, max_steps=int(0.05 * self.p.rate_hz))
+        if behind > 0.05:
+            self.deadline_misses += 1  # the world could not keep real time
+        t = w.t
+        if t >= self.t_next["truth"]:
+            self.t_next["truth"] = t + 1.0 / self.p.truth_hz
+            tr = w.truth()
+            self.bus.put(Keys.SIM_TRUTH, SimTruthMsg(
+                t_meas=t, q=_l(tr["q"]), qd=_l(tr["qd"]), G=_l(tr["G"]), D=_l(tr["D"]),
+                C=_l(tr["C"]), energy=tr["energy"], energy_osc=tr["energy_osc"], valid=True,
+                source="sim", lam=_l(tr["lam"]), fell=tr["fell"], c_robots=_l(tr["c_robots"])))
+        if t >= self.t_next["mocap"]:
+            self.t_next["mocap"] = t + 1.0 / self.p.mocap_hz
+            q = w.y[:5]
+            tr = w.truth()
+            self.bus.put(Keys.mocap("object"), MocapMsg(
+                t_meas=t, body="object", position=_l(tr["D"]), quat=_wxyz(body_rotation(q))))
+        if t >= self.t_next["imu"]:
+            self.t_next["imu"] = t + 1.0 / self.p.imu_hz
+            self.bus.put(Keys.imu("object"), self._imu(t))
+
+    def _imu(self, t: float) -> ImuMsg:
+        """Noise-free IMU at the disk centre D: orientation, body rates, specific force."""
+        w = self.world
+        q, qd = w.y[:5], w.y[5:]
+        R = body_rotation(q)
+        gyro = euler_rates_to_body(q, qd[2:5])
+        vd = np.array([qd[0], qd[1], 0.0])
+        acc = np.zeros(3)
+        if self._prev_vd is not None and t > self._prev_vd[0]:
+            acc = (vd - self._prev_vd[1]) / (t - self._prev_vd[0])
+        self._prev_vd = (t, vd)
+        f = R.T @ (acc + np.array([0.0, 0.0, w.obj.g]))
+        return ImuMsg(t_meas=t, sensor_id="object", quat=_wxyz(R), gyro=_l(gyro), accel=_l(f))

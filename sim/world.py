@@ -1,0 +1,112 @@
+"""The SITL world: the object's 3D DAE with C driven by where the robots actually are.
+
+`World` knows no bus and no clock: the world service gives it the robots' measured positions
+and velocities with their times (`set_robots`) and asks it to advance to a time (`advance`).
+Between robot updates C is extrapolated with the robots' velocity (at most `max_extrapolation`
+seconds, then held); the DAE's C reference is (x_C, y_C, v_x, v_y, 0, 0) (the horizontal motion
+of C is the input of the paper's model, its height follows the object). Steps of `dt` (1 ms)
+with `dynamics.dae.rk4_run`. When the nutation passes `fall_nutation` the object has fallen:
+the world freezes and says so.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from dynamics import dae
+from dynamics.energy import oscillation_energy
+from dynamics.kinematics import consistent_velocity, points
+from dynamics.object import ObjectModel
+
+CFromRobots = Callable[[list[np.ndarray]], np.ndarray]
+
+
+class World:
+    """The object (DAE) plus the latest measured C, stepped at dt."""
+
+    def __init__(self, obj: ObjectModel, q0: np.ndarray, c_from_robots: CFromRobots,
+                 dt: float = 1e-3, c_spin: float = 0.0, t0: float = 0.0,
+                 fall_nutation: float = math.radians(80.0), max_extrapolation: float = 0.1,
+                 phi_dot0: float = 0.0) -> None:
+        self.obj = obj
+        self.p = np.array(obj.params, dtype=float)
+        self.dt = dt
+        self.c_spin = c_spin
+        self.c_from_robots = c_from_robots
+        self.fall_nutation = fall_nutation
+        self.max_extrapolation = max_extrapolation
+        qd0 = consistent_velocity(obj, np.asarray(q0, float), phi_dot0)
+        self.y = np.concatenate([np.asarray(q0, float), qd0])
+        self.t = t0
+        c = points(obj, self.y[:5])["C"]
+        self.c_obs = c.copy()
+        self.v_obs = np.zeros(3)
+        self.t_obs = t0
+        self.lam = np.zeros(4)
+        self.fell = False
+        self.steps = 0
+        self.c_robots = c.copy()
+
+    def set_robots(self, t: float, positions: Sequence[np.ndarray],
+                   velocities: Sequence[np.ndarray]) -> None:
+        """The robots' measured attachment points at time t: C and its velocity from them."""
+        pos = [np.asarray(p, float) for p in positions]
+        c = np.asarray(self.c_from_robots(pos), float)
+        eps = 1e-3
+        c_ahead = np.asarray(self.c_from_robots(
+            [p + eps * np.asarray(v, float) for p, v in zip(pos, velocities, strict=True)]), float)
+        self.c_obs = c
+        self.c_robots = c
+        self.v_obs = (c_ahead - c) / eps
+        self.t_obs = t
+
+    def _ref(self, t: float) -> np.ndarray:
+        age = t - self.t_obs
+        if age > self.max_extrapolation:  # robots silent: C stays where it was last seen
+            c = self.c_obs + self.v_obs * self.max_extrapolation
+            return np.array([c[0], c[1], 0.0, 0.0, 0.0, 0.0])
+        c = self.c_obs + self.v_obs * max(age, 0.0)
+        return np.array([c[0], c[1], self.v_obs[0], self.v_obs[1], 0.0, 0.0])
+
+    def advance(self, t_to: float, max_steps: int = 200) -> int:
+        """Step the DAE up to t_to (at most max_steps steps; returns the number taken)."""
+        if self.fell:
+            self.t = max(self.t, t_to)
+            return 0
+        n = min(int((t_to - self.t) / self.dt + 1e-6), max_steps)
+        if n <= 0:
+            return 0
+        refs = np.empty((n, 3, 6))
+        for k in range(n):
+            t = self.t + k * self.dt
+            refs[k, 0] = self._ref(t)
+            refs[k, 1] = self._ref(t + 0.5 * self.dt)
+            refs[k, 2] = self._ref(t + self.dt)
+        lam = np.empty((n, 4))
+        y = self.y.copy()
+        dae.rk4_run(y, self.p, refs, np.zeros(3), self.c_spin, self.dt, np.empty((0, 10)), lam)
+        self.t += n * self.dt
+        self.steps += n
+        if not np.all(np.isfinite(y)) or abs(y[3]) > self.fall_nutation:
+            self.fell = True
+            if np.all(np.isfinite(y)):
+                self.y = y
+            return n
+        self.y = y
+        self.lam = lam[-1]
+        return n
+
+    def truth(self) -> dict:
+        """Ground truth: q, qd, the points, the energies, lam and whether it fell."""
+        q, qd = self.y[:5], self.y[5:]
+        pts = points(self.obj, q)
+        T, V = dae.energy(self.y, tuple(self.p))
+        return {
+            "t": self.t, "q": q.copy(), "qd": qd.copy(), "G": pts["G"], "D": pts["D"],
+            "C": pts["C"], "CM": pts["CM"], "energy": T + V,
+            "energy_osc": oscillation_energy(self.obj, q, qd), "lam": self.lam.copy(),
+            "fell": self.fell, "c_robots": self.c_robots.copy(),
+        }
