@@ -36,7 +36,13 @@ def check_pose(obj: ObjectModel, nutation: float, amplitude: float) -> None:
             f"amplitude {math.degrees(amplitude):.2f} deg is outside (0, 180) deg"
         )
     # raises with the height limit if C cannot be at that height at this spin
-    kinematics.nutation_at(obj, obj.height_for_nutation(nutation), amplitude)
+    th = kinematics.nutation_at(obj, obj.height_for_nutation(nutation), amplitude)
+    if th > math.pi / 2:
+        raise ObjectError(
+            f"{obj.name}: amplitude {math.degrees(amplitude):.1f} deg at nutation "
+            f"{math.degrees(nutation):.1f} deg tips the base past vertical (theta = "
+            f"{math.degrees(th):.1f} deg > 90 deg); use a smaller amplitude or nutation"
+        )
 
 
 def release_state(obj: ObjectModel, nutation: float, amplitude: float,
