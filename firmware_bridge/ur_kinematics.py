@@ -185,7 +185,10 @@ def jacobian(model: URModel, q: np.ndarray, tcp: np.ndarray | None = None) -> np
     j = np.zeros((6, 6))
     z_prev, p_prev = np.array([0.0, 0.0, 1.0]), np.zeros(3)
     for i in range(6):
-        j[:3, i] = np.cross(z_prev, p_end - p_prev)
+        r = p_end - p_prev
+        j[0, i] = z_prev[1] * r[2] - z_prev[2] * r[1]
+        j[1, i] = z_prev[2] * r[0] - z_prev[0] * r[2]
+        j[2, i] = z_prev[0] * r[1] - z_prev[1] * r[0]
         j[3:, i] = z_prev
         z_prev, p_prev = frames[i][:3, 2], frames[i][:3, 3]
     return j
@@ -363,7 +366,9 @@ class Workspace:
             return f"target height {p[2]:.3f} m is outside [{self.z_min}, {self.z_max}] m"
         return None
 
-    def solve(self, pose: np.ndarray, q_near: np.ndarray, tcp: np.ndarray | None = None) -> np.ndarray:
+    def solve(
+        self, pose: np.ndarray, q_near: np.ndarray, tcp: np.ndarray | None = None
+    ) -> np.ndarray:
         """Joints for `pose` (base frame, UR pose) nearest q_near, or KinematicsError."""
         why = self.check_position(np.asarray(pose, dtype=float)[:3])
         if why:
