@@ -1,0 +1,484 @@
+"""The rock-and-walk gait (Sec. V-B): state machine, energy, nutation and heading control, and
+the trajectory of the control point C it produces.
+
+    IDLE -> TIP_FORWARD -> SWING_UP -> WALK -> STOP -> RAISE -> IDLE,   any -> ABORT (safe hold)
+
+- TIP_FORWARD: C moves along the lean direction x_g until the nutation reaches its target
+  (nutation control applied to the upright object, Sec. V-B3).
+- SWING_UP / WALK: at the end of every step (spin rate crossing zero at an extreme) a tilt of
+  C along y_g, alternating sides, of the size given by the energy controller (eq. 8); at the
+  middle of every step (spin crossing zero) a nutation correction along x_g. In WALK the heading
+  controller lessens one side's tilts to steer.
+- STOP: tilts toward the equilibrium take the energy out; RAISE: once the rocking has died down,
+  C moves back until the object stands upright again.
+- ABORT: C is brought to rest where it is and held, when the state leaves its envelope (nutation
+  or spin out of bounds, slip or lift-off at G judged from the contact force, stale state).
+
+Pure: time comes in with the state (`update`) and with `sample(t)`; no clocks. The height of C is
+not prescribed (it follows the object, C being the body point (R, 0, L)): samples carry the
+height last measured, with zero vertical velocity and acceleration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from dynamics.energy import amplitude_energy, oscillation_energy
+from dynamics.kinematics import points
+from dynamics.object import ObjectModel
+from dynamics.state import ObjectState
+from planner.energy_control import EnergyController
+from planner.events import StepDetector, StepEvent
+from planner.heading import Guidance, HeadingController, heading_of, wrap
+from planner.trajectory import CTrajectory, Move, min_jerk_duration
+from planner.wrench import contact_force_at_g, friction_usage, lateral_limits, tilt_frame
+
+PHASES = ("IDLE", "TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE", "ABORT")
+
+
+@dataclass
+class CSample:
+    """The C trajectory sampled at time t (world frame, SI)."""
+
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+
+@dataclass
+class GaitConfig:
+    """Parameters of the gait (angles in degrees, SI otherwise)."""
+
+    nutation: float = 20.0            # nutation target theta_d at phi = 0 (deg)
+    amplitude: float = 40.0           # spin amplitude setpoint (deg) -> E_d
+    upright: float = 3.0              # nutation of the upright pose (deg; the model needs > 0)
+    friction: float = 0.5             # friction coefficient at G (wrench cone, slip judgement)
+    loss_guess: float = 0.04          # energy loss per free step assumed for the feed-forward
+    u_max: float = 0.08               # largest tilt (m)
+    u_stop: float = 0.05              # largest energy-removing tilt in STOP (m)
+    kick: float = 0.06                # first tilt of the swing-up (m)
+    poles: tuple[float, float, float] = (0.55, 0.55, 0.0)   # energy error poles per step
+    identify: bool = True             # RLS identification of eq. 7
+    tilt_mode: str = "model"          # "model": along the model's steepest pumping; "y_g": paper
+    tilt_time: float = 0.3            # shortest tilt duration (s); lengthened by the wrench cone
+    tilt_lead: float = 0.0            # start the tilt this long before the extreme (s, >= 0)
+    nutation_time: float = 0.3        # duration of a nutation correction (s)
+    nutation_gain: float = 1.0        # fraction of the nutation error corrected per middle
+    tip_time: float = 3.0             # tip-forward duration (s)
+    raise_time: float = 3.0           # raise-upright duration (s)
+    swingup_tolerance: float = 0.1    # WALK once E >= (1 - tol) E_d
+    stop_amplitude: float = 4.0       # RAISE once the amplitude is below (deg)
+    heading_gain: float = 2.5         # steer per rad of heading error
+    heading_rate_gain: float = 4.0    # steer per rad of heading error change per step
+    steer_max: float = 0.8            # largest fraction by which one side's tilts are lessened
+    steer_sign: int = 1               # which side to lessen for a positive heading error
+    lookahead: float = 0.25           # guidance lookahead (m)
+    waypoint_tolerance: float = 0.05  # waypoint reached within (m)
+    v_max: float = 1.0                # largest speed of C (m/s)
+    max_nutation: float = 60.0        # envelope (deg)
+    max_spin: float = 80.0            # envelope (deg)
+    stale_after: float = 0.25         # state older than this at sample time -> ABORT (s)
+    slip_time: float = 0.06           # slip or lift-off must last this long to ABORT (s)
+    check_contact: bool = True        # judge slip/lift-off from the contact force at G
+
+    def validate(self) -> None:
+        if not 0.0 < self.nutation < 80.0:
+            raise ValueError(f"nutation must be in (0, 80) deg, got {self.nutation}")
+        if not 0.0 < self.amplitude < 75.0:
+            raise ValueError(f"amplitude must be in (0, 75) deg, got {self.amplitude}")
+        if not 0.0 < self.upright < self.nutation:
+            raise ValueError(f"upright ({self.upright}) must be in (0, nutation) deg")
+        if not self.friction > 0:
+            raise ValueError(f"friction must be > 0, got {self.friction}")
+        if self.tilt_mode not in ("model", "y_g"):
+            raise ValueError(f"tilt_mode must be 'model' or 'y_g', got {self.tilt_mode!r}")
+        if not 0.0 <= self.loss_guess < 1.0:
+            raise ValueError(f"loss_guess must be in [0, 1), got {self.loss_guess}")
+        for name in ("u_max", "u_stop", "tilt_time", "nutation_time", "tip_time", "raise_time",
+                     "v_max", "stale_after"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass
+class StepRecord:
+    """What happened at one end of step (for reports and plots)."""
+
+    t: float
+    step: int
+    phase: str
+    side: int
+    extreme: float          # spin at the extreme (rad)
+    energy: float           # E_osc at the end of the step (J)
+    tilt: float             # commanded tilt (m, signed: < 0 removes energy)
+    steer: float
+    heading: float          # walking heading at the last middle (rad)
+    heading_error: float    # desired - heading (rad)
+    c: np.ndarray = field(default_factory=lambda: np.zeros(3))  # C at the event
+
+
+class Gait:
+    """The rock-and-walk planner. See the module docstring."""
+
+    def __init__(self, obj: ObjectModel, config: GaitConfig, c0: np.ndarray,
+                 kappa0: float | None = None) -> None:
+        config.validate()
+        self.obj = obj
+        self.cfg = config
+        self.traj = CTrajectory(np.asarray(c0, float))
+        self.theta_d = math.radians(config.nutation)
+        self.e_desired = amplitude_energy(obj, self.theta_d, math.radians(config.amplitude))
+        # tilt direction and pumping gain prior from the model (planner.pumping): the gradient
+        # of the energy change per step w.r.t. the tilt, (along y_g, along x_g) at phi < 0
+        from planner.pumping import pumping_gradient
+        gy, gx = pumping_gradient(obj, config.nutation, config.amplitude, config.tilt_time)
+        if config.tilt_mode == "model":
+            norm = math.hypot(gy, gx)
+            self.tilt_direction = (gy / norm, gx / norm)
+            k_model = norm
+        else:
+            self.tilt_direction = (math.copysign(1.0, gy), 0.0)
+            k_model = abs(gy)
+        if kappa0 is None:
+            kappa0 = k_model
+        self.energy = EnergyController(
+            kappa0=kappa0, loss0=config.loss_guess * self.e_desired, u_min=0.0,
+            u_max=config.u_max, poles=config.poles, identify=config.identify)
+        self.energy.set_setpoint(self.e_desired)
+        self.detector = StepDetector()
+        self.heading_ctl = HeadingController(config.heading_gain, config.heading_rate_gain,
+                                             config.steer_max, config.lookahead,
+                                             config.steer_sign)
+        self._phase = "IDLE"
+        self.phases: list[str] = ["IDLE"]
+        self.events: list[dict] = []
+        self.steps: list[StepRecord] = []
+        self.walk_steps = 0
+        self.reasons: list[str] = []
+        self.state: ObjectState | None = None
+        self._middle_headings: list[float] = []
+        self._heading = math.nan
+        self._desired: float | None = None
+        self._steer = 0.0
+        self._c_z = float(np.asarray(c0, float)[2])
+        self._slip_since: float | None = None
+        self._last_extreme = 0.0
+        self._tip_done_at = math.inf
+        self._phase_since = 0.0
+        self._target_steps: int | None = None
+
+    # ---------------------------------------------------------------- interface
+    @property
+    def phase(self) -> str:
+        return self._phase
+
+    def command(self, name: str, t: float, **args) -> dict:
+        """Operator commands: start stop abort reset heading waypoint circle status."""
+        try:
+            if name == "start":
+                if self._phase != "IDLE":
+                    return {"ok": False, "error": f"start needs IDLE, phase is {self._phase}"}
+                if self.state is None:
+                    return {"ok": False, "error": "no object state received yet"}
+                if "steps" in args and args["steps"] is not None:
+                    self._target_steps = int(args["steps"])
+                self._start_tip(t)
+                return {"ok": True, "phase": self._phase}
+            if name == "stop":
+                if self._phase in ("SWING_UP", "WALK"):
+                    self._set_phase("STOP", t)
+                elif self._phase == "TIP_FORWARD":
+                    self._start_raise(t)
+                else:
+                    return {"ok": False, "error": f"nothing to stop in phase {self._phase}"}
+                return {"ok": True, "phase": self._phase}
+            if name == "abort":
+                self._abort(t, str(args.get("reason", "operator abort")))
+                return {"ok": True, "phase": self._phase}
+            if name == "reset":
+                if self._phase != "ABORT":
+                    return {"ok": False, "error": f"reset needs ABORT, phase is {self._phase}"}
+                self._set_phase("IDLE", t)
+                self.detector.reset()
+                return {"ok": True, "phase": self._phase}
+            if name == "heading":
+                deg = float(args["deg"])
+                if not math.isfinite(deg):
+                    raise ValueError("heading must be finite")
+                pos = self._position()
+                self.heading_ctl.set(Guidance("heading", heading=math.radians(deg),
+                                              origin=(float(pos[0]), float(pos[1]))))
+                return {"ok": True, "mode": "heading", "deg": deg}
+            if name == "waypoint":
+                x, y = float(args["x"]), float(args["y"])
+                if not (math.isfinite(x) and math.isfinite(y)):
+                    raise ValueError("waypoint must be finite")
+                self.heading_ctl.set(Guidance("waypoint", target=(x, y),
+                                              tolerance=self.cfg.waypoint_tolerance))
+                return {"ok": True, "mode": "waypoint", "x": x, "y": y}
+            if name == "circle":
+                r = float(args["radius"])
+                if not r > 0:
+                    raise ValueError(f"circle radius must be > 0, got {r}")
+                direction = int(args.get("direction", 1))
+                pos = self._position()
+                h = self._heading if math.isfinite(self._heading) else self._lean_heading()
+                if "cx" in args and "cy" in args:
+                    centre = (float(args["cx"]), float(args["cy"]))
+                else:  # centre to the side so that the circle starts along the heading
+                    centre = (pos[0] - direction * r * math.sin(h),
+                              pos[1] + direction * r * math.cos(h))
+                self.heading_ctl.set(Guidance("circle", target=centre, radius=r,
+                                              direction=direction))
+                return {"ok": True, "mode": "circle", "radius": r, "centre": list(centre)}
+            if name == "status":
+                return {"ok": True, **self.status()}
+        except (KeyError, TypeError, ValueError) as e:
+            return {"ok": False, "error": f"{name}: bad arguments ({e})"}
+        return {"ok": False, "error": f"unknown command '{name}'"}
+
+    def status(self) -> dict:
+        g = self.heading_ctl.guidance
+        last = self.steps[-1] if self.steps else None
+        return {
+            "phase": self._phase, "phases": list(self.phases), "steps": len(self.steps),
+            "walk_steps": self.walk_steps,
+            "energy_desired": self.e_desired,
+            "energy": last.energy if last else None,
+            "energy_error": (self.e_desired - last.energy) if last else None,
+            "tilt": last.tilt if last else None,
+            "heading_deg": math.degrees(self._heading) if math.isfinite(self._heading) else None,
+            "guidance": asdict(g) if g else None,
+            "kappa": self.energy.kappa, "u_ff": self.energy.u_ff(),
+            "gains": list(self.energy.gains),
+            "reasons": list(self.reasons),
+        }
+
+    def sample(self, t: float) -> CSample:
+        """C target at time t. Also the staleness watchdog: a state older than stale_after
+        aborts to a hold."""
+        if (self.state is not None and self._phase not in ("IDLE", "ABORT")
+                and t - self.state.t > self.cfg.stale_after):
+            self._abort(t, f"stale state ({t - self.state.t:.3f} s old)")
+        p, v, a = self.traj.eval(t)
+        p[2] = self._c_z
+        v[2] = 0.0
+        a[2] = 0.0
+        return CSample(t, p, v, a)
+
+    def update(self, state: ObjectState) -> None:
+        """Feed one object state (100-1000 Hz)."""
+        t = state.t
+        if not state.valid:
+            return  # staleness is judged in sample() from the last valid state
+        q = np.asarray(state.q, float)
+        qd = np.asarray(state.qd, float)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            return
+        self.state = state
+        c = np.asarray(state.C, float)
+        if not np.any(c):  # the source left C out: from the configuration
+            c = points(self.obj, q)["C"]
+        self._c_z = float(c[2])
+        self.traj.fold(t)
+        if self._phase in ("IDLE", "ABORT"):
+            return
+        if not self._envelope_ok(state, t):
+            return
+        for ev in self.detector.update(t, state.phi, state.phi_dot):
+            self.events.append(ev.to_dict())
+            if ev.kind == "end":
+                self._on_end(ev, state)
+            else:
+                self._on_middle(ev, state)
+        self._advance(state)
+
+    # ---------------------------------------------------------------- internals
+    def _set_phase(self, phase: str, t: float) -> None:
+        if phase != self._phase:
+            self._phase = phase
+            self._phase_since = t
+            if not self.phases or self.phases[-1] != phase:
+                self.phases.append(phase)
+
+    def _abort(self, t: float, reason: str) -> None:
+        if self._phase == "ABORT":
+            return
+        self.reasons.append(reason)
+        self.traj.halt(t, 0.2)
+        self._set_phase("ABORT", t)
+
+    def _position(self) -> np.ndarray:
+        """Where the object is: the foot C' of the control point."""
+        if self.state is not None:
+            return points(self.obj, np.asarray(self.state.q, float))["C"][:2]
+        return self.traj.base[:2].copy()
+
+    def _lean_heading(self) -> float:
+        return heading_of(self.state.psi) if self.state is not None else math.pi / 2
+
+    def _envelope_ok(self, state: ObjectState, t: float) -> bool:
+        cfg = self.cfg
+        if abs(state.theta) > math.radians(cfg.max_nutation) or state.theta < 0:
+            self._abort(t, f"nutation {math.degrees(state.theta):.1f} deg out of bounds")
+            return False
+        if abs(state.phi) > math.radians(cfg.max_spin):
+            self._abort(t, f"spin {math.degrees(state.phi):.1f} deg out of bounds")
+            return False
+        if cfg.check_contact:
+            s = self.sample(t)
+            ref = np.array([s.position[0], s.position[1], s.velocity[0], s.velocity[1],
+                            s.acceleration[0], s.acceleration[1]])
+            y = np.concatenate([state.q, state.qd]).astype(float)
+            fg = contact_force_at_g(self.obj, y, ref)
+            usage = friction_usage(fg)
+            bad = None
+            if fg[2] <= 0:
+                bad = f"lift-off at G (normal force {fg[2]:.2f} N)"
+            elif usage > cfg.friction:
+                bad = f"slip at G (|f_t|/f_n = {usage:.2f} > mu = {cfg.friction})"
+            if bad is None:
+                self._slip_since = None
+            else:
+                if self._slip_since is None:
+                    self._slip_since = t
+                if t - self._slip_since >= cfg.slip_time:
+                    self._abort(t, bad)
+                    return False
+        return True
+
+    def _start_tip(self, t: float) -> None:
+        st = self.state
+        assert st is not None
+        self._set_phase("TIP_FORWARD", t)
+        self._nutation_move(t, st, self.theta_d, self.cfg.tip_time, kind="tip")
+        self._tip_done_at = t + self.cfg.tip_time
+
+    def _start_raise(self, t: float) -> None:
+        st = self.state
+        assert st is not None
+        self._set_phase("RAISE", t)
+        self._nutation_move(t, st, math.radians(self.cfg.upright), self.cfg.raise_time,
+                            kind="raise")
+
+    def _nutation_move(self, t: float, st: ObjectState, theta_target: float, duration: float,
+                       gain: float = 1.0, kind: str = "nutation") -> None:
+        """Move C along x_g so that the nutation at phi = 0 becomes theta_target: with G fixed
+        the object turns about y_g, and C's horizontal distance from G is L sin(theta)."""
+        L = self.obj.apex_height
+        xg, _ = tilt_frame(st.psi)
+        pts = points(self.obj, np.asarray(st.q, float))
+        # the nutation at phi = 0 for the current height of C
+        theta_now = math.acos(min(1.0, max(-1.0, pts["C"][2] / L)))
+        if abs(st.phi) < math.radians(5):
+            theta_now = st.theta
+        # position C so that its horizontal distance from G becomes L sin(theta_target)
+        dist = gain * L * (math.sin(theta_target) - math.sin(theta_now))
+        # pending nutation moves already account for part of it
+        pending = sum(float(m.delta @ xg) for m in self.traj.moves
+                      if m.kind in ("nutation", "tip", "raise") and m.t_end > t)
+        dist -= pending
+        if abs(dist) < 1e-5:
+            return
+        dur = max(duration, min_jerk_duration(dist, 1e3, self.cfg.v_max))
+        self.traj.add(Move(t, dur, dist * xg, kind=kind))
+
+    def _measured_energy(self, st: ObjectState) -> float:
+        """E_osc at an end of step (dynamics.energy.oscillation_energy, the one definition)."""
+        return oscillation_energy(self.obj, np.asarray(st.q, float), np.asarray(st.qd, float))
+
+    def _on_end(self, ev: StepEvent, st: ObjectState) -> None:
+        t = ev.t
+        phase = self._phase
+        self._last_extreme = ev.extreme
+        if phase not in ("SWING_UP", "WALK", "STOP"):
+            return
+        E = self._measured_energy(st)
+        steer = 0.0
+        herr = 0.0
+        if phase == "STOP":
+            u = -min(self.cfg.u_stop, 0.8 * max(E, 0.0) / self.energy.kappa)
+            self.energy.observe(E)
+        else:
+            u = self.energy.tilt(E)
+            if phase == "WALK":
+                pos = self._position()
+                self._desired = self.heading_ctl.desired_heading(pos)
+                if math.isfinite(self._heading):
+                    steer, herr = self.heading_ctl.steer(self._heading, self._desired)
+                # lessen this side's tilt when the steer asks for it
+                if steer * ev.side > 0:
+                    u *= 1.0 - abs(steer)
+        self._steer = steer
+        self.steps.append(StepRecord(t, ev.index, phase, ev.side, ev.extreme, E, u, steer,
+                                     self._heading, herr, points(self.obj, st.q)["C"]))
+        if phase == "WALK":
+            self.walk_steps += 1
+        self._tilt(t, st, ev.side, u)
+
+    def _tilt(self, t: float, st: ObjectState, side: int, u: float,
+              along_yg: bool = False) -> None:
+        """Tilt C by u along y_g, away from the equilibrium (at an extreme of sign `side`, +y_g
+        injects energy when side < 0), time-scaled inside the wrench cone at G."""
+        if abs(u) < 1e-6:
+            return
+        xg, yg = tilt_frame(st.psi)
+        dy, dx = (1.0, 0.0) if along_yg else self.tilt_direction
+        direction = -side * dy * yg + dx * xg
+        lim = lateral_limits(self.obj, np.asarray(st.q, float), self.cfg.friction)
+        a_max = lim.symmetric
+        dur = min_jerk_duration(u, a_max, self.cfg.v_max, self.cfg.tilt_time)
+        self.traj.add(Move(t, dur, u * direction, kind="tilt"))
+
+    def _on_middle(self, ev: StepEvent, st: ObjectState) -> None:
+        t = ev.t
+        # psi at phi = 0 differs between the two swing directions: average the last two
+        self._middle_headings = (self._middle_headings + [heading_of(st.psi)])[-2:]
+        hs = self._middle_headings
+        self._heading = math.atan2(sum(math.sin(h) for h in hs), sum(math.cos(h) for h in hs))
+        if self._phase in ("SWING_UP", "WALK", "STOP"):
+            self._nutation_move(t, st, self.theta_d, self.cfg.nutation_time,
+                                gain=self.cfg.nutation_gain)
+        if self._phase == "STOP" and abs(self._last_extreme) < math.radians(
+                self.cfg.stop_amplitude):
+            self._start_raise(t)
+
+    def _advance(self, st: ObjectState) -> None:
+        t = st.t
+        phase = self._phase
+        if phase == "TIP_FORWARD":
+            if t >= self._tip_done_at and not self.traj.busy(t):
+                self._set_phase("SWING_UP", t)
+                self.energy.set_setpoint(self.e_desired, reset_integral=True)
+                side = 1 if st.phi >= 0 else -1
+                self._tilt(t, st, -side, self.cfg.kick, along_yg=True)  # kick away from phi = 0
+        elif phase == "SWING_UP":
+            if self.steps and self.steps[-1].energy >= (1 - self.cfg.swingup_tolerance) * \
+                    self.e_desired:
+                self._set_phase("WALK", t)
+                if self.heading_ctl.guidance is None:
+                    pos = self._position()
+                    h = self._heading if math.isfinite(self._heading) else self._lean_heading()
+                    self.heading_ctl.set(Guidance("heading", heading=h,
+                                                  origin=(float(pos[0]), float(pos[1]))))
+        elif phase == "WALK":
+            if self.heading_ctl.reached or (self._target_steps is not None
+                                            and self.walk_steps >= self._target_steps):
+                self._set_phase("STOP", t)
+        elif phase == "STOP":
+            # the rocking may also have died out without a middle event
+            if t - self._phase_since > 4.0 and abs(st.phi) < math.radians(
+                    self.cfg.stop_amplitude) and not self.traj.busy(t):
+                self._start_raise(t)
+        elif phase == "RAISE":
+            if not self.traj.busy(t):
+                self._set_phase("IDLE", t)
+
+
+def heading_error(desired: float, heading: float) -> float:
+    """desired - heading, wrapped (rad)."""
+    return wrap(desired - heading)

@@ -1,0 +1,397 @@
+"""Closed-loop simulation of rock-and-walk in one process: the Gait planner driving the 3D DAE
+through robot models, faster than real time.
+
+Per chunk (default 10 ms, the state rate 100 Hz): the observer turns the true DAE state into the
+ObjectState the planner sees (truth, or truth plus IMU-grade noise, or a plugged-in estimator),
+the planner updates; the C trajectory is sampled at the DAE's RK4 points (t, t + dt/2, t + dt),
+passed through each robot's latency and first-order lag, and C of the DAE is where the robots
+hold it (caging: C = robot + offset; cables: `planner.allocation.c_from_robots`). The DAE runs at
+1 kHz with `dynamics.dae.rk4_run`. Rolling resistance c_spin is calibrated by simulation so that
+a free step loses the fraction `loss` of the oscillation energy.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from dynamics import dae
+from dynamics.energy import (
+    amplitude_energy,
+    equilibrium_potential,
+    mechanical_energy,
+    oscillation_energy,
+)
+from dynamics.kinematics import configuration, consistent_velocity, points
+from dynamics.object import ObjectModel
+from dynamics.state import ObjectState
+from planner.gait import Gait, GaitConfig
+from planner.heading import heading_of, wrap
+from sim.robot_model import RobotModel
+
+Observer = Callable[[float, np.ndarray], ObjectState]
+
+CAGING = ("single-arm-caging", "single-quad-caging")
+CABLES = ("dual-arm-cable", "dual-quad-cable")
+SETTINGS = CAGING + CABLES
+
+# IMU-grade noise on the state the planner sees (1 sigma): attitude 0.3 deg, body rates
+# 0.6 deg/s, position of D 2 mm (mocap), its velocity 1 cm/s
+NOISE_Q = np.array([2e-3, 2e-3, math.radians(0.3), math.radians(0.3), math.radians(0.3)])
+NOISE_QD = np.array([1e-2, 1e-2, math.radians(0.6), math.radians(0.6), math.radians(0.6)])
+
+
+def free_loss(obj: ObjectModel, nutation_deg: float, amplitude_deg: float, c_spin: float,
+              dt: float = 1e-3) -> float:
+    """Fraction of the oscillation energy lost over one free step (C held) with damping c_spin."""
+    q = configuration(obj, np.zeros(3), nutation=math.radians(nutation_deg),
+                      phi=math.radians(amplitude_deg))
+    y = np.concatenate([q, consistent_velocity(obj, q, 0.0)])
+    e0 = oscillation_energy(obj, y[:5], y[5:])
+    c = dae.c_position(q, obj.params)
+    n = int(3.0 / dt)
+    refs = np.zeros((n, 3, 6))
+    refs[:, :, 0] = c[0]
+    refs[:, :, 1] = c[1]
+    traj = np.empty((n, 10))
+    dae.rk4_run(y, np.array(obj.params), refs, np.zeros(3), c_spin, dt, traj, np.empty((0, 4)))
+    pd = traj[:, 9]
+    k0 = 20
+    neg = np.where(pd[k0:] < 0)[0]
+    if len(neg) == 0:
+        return math.nan
+    start = k0 + neg[0]
+    turn = np.where(pd[start:] >= 0)[0]
+    if len(turn) == 0:
+        return 1.0
+    k = start + turn[0]
+    return 1.0 - oscillation_energy(obj, traj[k, :5], traj[k, 5:]) / e0
+
+
+@lru_cache(maxsize=128)
+def calibrate_c_spin(obj: ObjectModel, nutation_deg: float, amplitude_deg: float,
+                     loss: float) -> float:
+    """c_spin (N m s) with `loss` of the oscillation energy lost per free step, by secant
+    iteration on simulated free steps (the loss is nearly linear in c_spin)."""
+    if not 0.0 <= loss < 0.9:
+        raise ValueError(f"loss per step must be in [0, 0.9), got {loss}")
+    if loss == 0.0:
+        return 0.0
+    c0 = 1e-3 * obj.mass * obj.radius
+    l0 = free_loss(obj, nutation_deg, amplitude_deg, c0)
+    c1 = c0 * loss / max(l0, 1e-9)
+    for _ in range(8):
+        l1 = free_loss(obj, nutation_deg, amplitude_deg, c1)
+        if abs(l1 - loss) < 1e-4 * max(loss, 1e-3):
+            break
+        c0, c1, l0 = c1, c1 + (loss - l1) * (c1 - c0) / (l1 - l0) if l1 != l0 else c1, l1
+    return float(c1)
+
+
+@dataclass
+class SimConfig:
+    """The simulated world and robots."""
+
+    setting: str = "single-arm-caging"
+    loss: float = 0.04           # fraction of the oscillation energy lost per free step
+    latency_ms: float = 0.0      # actuation latency of each robot
+    lag: float = 0.02            # first-order lag of each robot (s)
+    noise: bool = False          # IMU-grade noise on the state the planner sees
+    seed: int = 0
+    dt: float = 1e-3             # DAE step (1 kHz)
+    chunk: int = 10              # DAE steps per planner update (state rate 1 / (chunk dt))
+    record_every: int = 1        # keep every n-th chunk in the time series
+
+    def validate(self) -> None:
+        if self.setting not in SETTINGS:
+            raise ValueError(f"unknown setting '{self.setting}'; one of {', '.join(SETTINGS)}")
+        if not 0.0 <= self.loss < 0.9:
+            raise ValueError(f"loss must be in [0, 0.9), got {self.loss}")
+        if self.latency_ms < 0:
+            raise ValueError(f"latency must be >= 0 ms, got {self.latency_ms}")
+        if not (self.dt > 0 and self.chunk >= 1):
+            raise ValueError("dt must be > 0 and chunk >= 1")
+
+
+@dataclass
+class SimResult:
+    """Time series (at the state rate) and the summary figures of one run."""
+
+    t: np.ndarray
+    y: np.ndarray            # (n, 10) true state
+    c: np.ndarray            # (n, 3) C
+    g: np.ndarray            # (n, 3) contact point G
+    energy: np.ndarray       # (n,) E = T + V
+    energy_osc: np.ndarray   # (n,) oscillation energy
+    phase: list[str]
+    summary: dict = field(default_factory=dict)
+
+
+def truth_observer(obj: ObjectModel, noise: bool = False, seed: int = 0) -> Observer:
+    """ObjectState from the true state, optionally with IMU-grade noise."""
+    rng = np.random.default_rng(seed)
+    params = obj.params
+
+    def observe(t: float, y: np.ndarray) -> ObjectState:
+        q = y[:5].copy()
+        qd = y[5:].copy()
+        if noise:
+            q += rng.normal(0.0, NOISE_Q)
+            qd += rng.normal(0.0, NOISE_QD)
+        D, CM, C, G = (np.empty(3) for _ in range(4))
+        dae.points(*q.tolist(), *params, D, CM, C, G)
+        e = mechanical_energy(obj, q, qd)
+        eo = e - equilibrium_potential(obj, float(C[2]))  # = oscillation_energy(obj, q, qd)
+        return ObjectState(t=t, q=q, qd=qd, G=G, D=D, C=C, energy=e,
+                           energy_osc=eo, energy_std=0.0, valid=True)
+
+    return observe
+
+
+class _LocalCaging:
+    """Stand-in for planner.allocation for the caging settings: one robot, C = robot + offset
+    (offset zero: the simulated end-effector point is C)."""
+
+    def __init__(self) -> None:
+        self.offset = np.zeros(3)
+
+    def robot_targets(self, c: np.ndarray) -> list[np.ndarray]:
+        return [c - self.offset]
+
+    def c_from_robots(self, positions: list[np.ndarray]) -> np.ndarray:
+        return positions[0] + self.offset
+
+
+class ClosedLoopSim:
+    """Gait + robots + 3D DAE. `run(...)` from upright to walking and back."""
+
+    def __init__(self, obj: ObjectModel, gait_config: GaitConfig | None = None,
+                 sim_config: SimConfig | None = None, observer: Observer | None = None,
+                 c0: np.ndarray | None = None, psi0: float = 0.0) -> None:
+        self.obj = obj
+        self.gcfg = gait_config or GaitConfig()
+        self.scfg = sim_config or SimConfig()
+        self.scfg.validate()
+        self.gcfg.validate()
+        self.p = np.array(obj.params)
+        self.c_spin = calibrate_c_spin(obj, float(self.gcfg.nutation),
+                                       float(self.gcfg.amplitude), float(self.scfg.loss))
+        c0 = np.zeros(3) if c0 is None else np.asarray(c0, float)
+        q = configuration(obj, c0, nutation=math.radians(self.gcfg.upright), psi=psi0)
+        self.y = np.concatenate([q, consistent_velocity(obj, q, 0.0)])
+        self.t = 0.0
+        self.c = points(obj, q)["C"]
+        self.observer = observer or truth_observer(obj, self.scfg.noise, self.scfg.seed)
+        self.gait = Gait(obj, self.gcfg, self.c)
+        if self.scfg.setting in CAGING:
+            self.team = _LocalCaging()
+        else:
+            raise ValueError(
+                f"setting '{self.scfg.setting}' needs planner.allocation (cables), "
+                "not available in the closed-loop simulation yet")
+        lat = self.scfg.latency_ms * 1e-3
+        self.robots = [RobotModel(p, self.scfg.lag, lat) for p in self.team.robot_targets(self.c)]
+        self.latency = lat
+        self._refs = np.empty((self.scfg.chunk, 3, 6))
+        self.fell = False
+        self.fall_reason = ""
+        self._rec: dict[str, list] = {k: [] for k in ("t", "y", "c", "g", "e", "eo", "ph")}
+        self.wall = 0.0
+
+    # ------------------------------------------------------------------ stepping
+    def step_chunk(self) -> None:
+        """Advance one planner update and `chunk` DAE steps."""
+        s = self.scfg
+        dt, n = s.dt, s.chunk
+        state = self.observer(self.t, self.y)
+        self.gait.update(state)
+        h = 0.5 * dt
+        ts = self.t + h * np.arange(2 * n + 1) - self.latency
+        r, rd, _ = self.gait.traj.eval_many(ts)
+        rob = self.robots[0]
+        p, v, a = rob.track(r - self.team.offset, rd, h)
+        cp = p + self.team.offset
+        refs = self._refs
+        for j in range(3):
+            sl = slice(j, j + 2 * n, 2)
+            refs[:, j, 0:2] = cp[sl, :2]
+            refs[:, j, 2:4] = v[sl, :2]
+            refs[:, j, 4:6] = a[sl, :2]
+        dae.rk4_run(self.y, self.p, refs, np.zeros(3), self.c_spin, dt, np.empty((0, 10)),
+                    np.empty((0, 4)))
+        self.t += n * dt
+        if not np.all(np.isfinite(self.y)):
+            self.fell = True
+            self.fall_reason = "DAE state not finite"
+        elif abs(self.y[4]) > math.radians(85) or not 0.0 < self.y[3] < math.radians(80):
+            self.fell = True
+            self.fall_reason = (f"object fell (nutation {math.degrees(self.y[3]):.1f} deg, "
+                                f"spin {math.degrees(self.y[4]):.1f} deg)")
+
+    def _record(self) -> None:
+        self._rec["t"].append(self.t)
+        self._rec["y"].append(self.y.copy())
+        self._rec["ph"].append(self.gait.phase)
+
+    def _finish_record(self) -> dict:
+        """Points and energies of the recorded states (computed once, after the run)."""
+        rec = self._rec
+        ys = np.array(rec["y"]) if rec["y"] else np.zeros((0, 10))
+        cs, gs, es, eos = [], [], [], []
+        for y in ys:
+            P = points(self.obj, y[:5])
+            e = mechanical_energy(self.obj, y[:5], y[5:])
+            cs.append(P["C"])
+            gs.append(P["G"])
+            es.append(e)
+            eos.append(e - equilibrium_potential(self.obj, float(P["C"][2])))
+        return {"y": ys, "c": np.array(cs).reshape(-1, 3), "g": np.array(gs).reshape(-1, 3),
+                "e": np.array(es), "eo": np.array(eos)}
+
+    def run(self, steps: int, guidance: dict | None = None, max_time: float | None = None,
+            progress: Callable[[int], None] | None = None, settle: float = 0.3) -> SimResult:
+        """Upright -> walk `steps` steps (or until a waypoint) -> upright. guidance: one of
+        {"heading": deg} {"waypoint": (x, y)} {"circle": radius}."""
+        if steps < 1:
+            raise ValueError(f"steps must be >= 1, got {steps}")
+        g = self.gait
+        half = 1.0
+        max_time = max_time or (20.0 + self.gcfg.tip_time + self.gcfg.raise_time
+                                + 2.5 * half * steps)
+        w0 = time.perf_counter()
+        k = 0
+        started = False
+        last_steps = 0
+        while self.t < max_time:
+            if not started and self.t >= settle:
+                state = self.observer(self.t, self.y)
+                g.update(state)
+                if guidance:
+                    self._apply_guidance(guidance)
+                r = g.command("start", self.t, steps=steps)
+                if not r.get("ok"):
+                    raise RuntimeError(f"gait refused to start: {r}")
+                started = True
+            self.step_chunk()
+            if k % self.scfg.record_every == 0:
+                self._record()
+            k += 1
+            if progress is not None and g.walk_steps != last_steps:
+                progress(g.walk_steps - last_steps)
+                last_steps = g.walk_steps
+            if self.fell or g.phase == "ABORT":
+                break
+            if started and g.phase == "IDLE":
+                # settle a moment upright
+                for _ in range(int(0.3 / (self.scfg.dt * self.scfg.chunk))):
+                    self.step_chunk()
+                    self._record()
+                break
+        self.wall = time.perf_counter() - w0
+        fin = self._finish_record()
+        res = SimResult(np.array(self._rec["t"]), fin["y"], fin["c"], fin["g"], fin["e"],
+                        fin["eo"], list(self._rec["ph"]))
+        res.summary = self.summary(res)
+        return res
+
+    def _apply_guidance(self, guidance: dict) -> None:
+        g = self.gait
+        t = self.t
+        if "heading" in guidance and guidance["heading"] is not None:
+            r = g.command("heading", t, deg=float(guidance["heading"]))
+        elif "waypoint" in guidance and guidance["waypoint"] is not None:
+            x, y = guidance["waypoint"]
+            r = g.command("waypoint", t, x=float(x), y=float(y))
+        elif "circle" in guidance and guidance["circle"] is not None:
+            r = g.command("circle", t, radius=float(guidance["circle"]))
+        else:
+            return
+        if not r.get("ok"):
+            raise ValueError(r.get("error", "bad guidance"))
+
+    # ------------------------------------------------------------------ figures
+    def summary(self, res: SimResult) -> dict:
+        g = self.gait
+        walk = [s for s in g.steps if s.phase == "WALK"]
+        amps = np.array([abs(math.degrees(s.extreme)) for s in walk])
+        ed = g.e_desired
+        eerr = np.array([(ed - s.energy) / ed for s in walk])
+        # forward displacement of C along the desired heading, step by step
+        fwd = 0.0
+        herr = []
+        guid = g.heading_ctl.guidance
+        for a, b in zip(walk[:-1], walk[1:], strict=False):
+            d = b.c[:2] - a.c[:2]
+            hd = self._desired_heading_at(a)
+            fwd += float(d @ np.array([math.cos(hd), math.sin(hd)]))
+        # heading error once the commanded heading has first been acquired (within 1 deg)
+        acquired = False
+        for s in walk:
+            if not math.isfinite(s.heading):
+                continue
+            e = abs(math.degrees(s.heading_error))
+            if not acquired and e < 1.0:
+                acquired = True
+            if acquired:
+                herr.append(e)
+        t_walk = (walk[-1].t - walk[0].t) if len(walk) > 1 else math.nan
+        n = len(walk)
+        sim_time = self.t
+        out = {
+            "steps": n,
+            "net_forward_m": fwd,
+            "forward_per_step_m": fwd / (n - 1) if n > 1 else 0.0,
+            "speed_m_s": fwd / t_walk if n > 1 and t_walk > 0 else 0.0,
+            "amplitude_deg_mean": float(amps.mean()) if n else 0.0,
+            "amplitude_deg_std": float(amps.std()) if n else 0.0,
+            "energy_error_rel_rms": float(np.sqrt(np.mean(eerr**2))) if n else math.nan,
+            "heading_error_deg_max": float(max(herr)) if herr else math.nan,
+            "fell": bool(self.fell or g.phase == "ABORT"),
+            "phases": list(g.phases),
+            "realtime_factor": sim_time / self.wall if self.wall > 0 else math.inf,
+            "reasons": list(g.reasons) + ([self.fall_reason] if self.fall_reason else []),
+            "c_spin": self.c_spin,
+            "sim_time_s": sim_time,
+            "final_phase": g.phase,
+            "energy_desired_j": ed,
+            "mode": guid.mode if guid else None,
+        }
+        if guid is not None and guid.mode == "waypoint":
+            c_end = res.c[-1, :2] if len(res.c) else np.zeros(2)
+            out["waypoint_miss_m"] = float(np.hypot(*(np.array(guid.target) - c_end)))
+        if guid is not None and guid.mode == "circle" and walk:
+            cs = np.array([s.c[:2] for s in walk])
+            r = np.hypot(cs[:, 0] - guid.target[0], cs[:, 1] - guid.target[1])
+            out["circle_radius_error_m_rms"] = float(np.sqrt(np.mean((r - guid.radius) ** 2)))
+            out["circle_radius_error_m_max"] = float(np.max(np.abs(r - guid.radius)))
+            ang = np.unwrap(np.arctan2(cs[:, 1] - guid.target[1], cs[:, 0] - guid.target[0]))
+            out["circle_turn_deg"] = float(math.degrees(ang[-1] - ang[0]))
+        return out
+
+    def _desired_heading_at(self, step) -> float:
+        hd = step.heading + step.heading_error
+        if math.isfinite(hd):
+            return hd
+        return heading_of(0.0)
+
+
+def straight_heading(psi: float) -> float:
+    """The walking heading (deg) of an object with precession psi."""
+    return math.degrees(wrap(heading_of(psi)))
+
+
+def amplitude_for(obj: ObjectModel, nutation_deg: float, energy: float) -> float:
+    """Inverse of amplitude_energy by bisection (deg)."""
+    lo, hi = 0.0, 80.0
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        if amplitude_energy(obj, math.radians(nutation_deg), math.radians(mid)) < energy:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
