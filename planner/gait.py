@@ -161,6 +161,7 @@ class Gait:
         self.reasons: list[str] = []
         self.state: ObjectState | None = None
         self._middle_headings: list[float] = []
+        self._backward = False
         self._heading = math.nan
         self._desired: float | None = None
         self._steer = 0.0
@@ -406,19 +407,51 @@ class Gait:
         else:
             u = self.energy.tilt(E)
             if phase == "WALK":
-                pos = self._position()
+                pos = self._guidance_position(st)
                 self._desired = self.heading_ctl.desired_heading(pos)
                 if math.isfinite(self._heading):
-                    steer, herr = self.heading_ctl.steer(self._heading, self._desired)
+                    steer, _ = self.heading_ctl.steer(self._travel_heading(), self._desired)
+                    herr = self._heading_error()
                 # lessen this side's tilt when the steer asks for it
                 if steer * ev.side > 0:
                     u *= 1.0 - abs(steer)
         self._steer = steer
         self.steps.append(StepRecord(t, ev.index, phase, ev.side, ev.extreme, E, u, steer,
-                                     self._heading, herr, points(self.obj, st.q)["C"]))
+                                     self._travel_heading() if math.isfinite(self._heading)
+                                     else math.nan, herr, points(self.obj, st.q)["C"]))
         if phase == "WALK":
             self.walk_steps += 1
         self._tilt(t, st, ev.side, u)
+
+    def _guidance_position(self, st: ObjectState) -> np.ndarray:
+        """The object's position for guidance: C' averaged over this and the last end of
+        step (the tilts move C from side to side)."""
+        c = points(self.obj, np.asarray(st.q, float))["C"][:2]
+        if self.steps:
+            return 0.5 * (c + self.steps[-1].c[:2])
+        return c
+
+    def _travel_heading(self) -> float:
+        """Heading of travel: the lean heading, turned by 180 deg for an object that walks
+        backward (some presets do, depending on the tilt direction that pumps)."""
+        walk = [s for s in self.steps if s.phase in ("WALK", "SWING_UP")][-12:]
+        if len(walk) >= 6 and math.isfinite(self._heading):
+            d = walk[-1].c[:2] - walk[0].c[:2]
+            h = np.array([math.cos(self._heading), math.sin(self._heading)])
+            if float(d @ h) < 0:
+                self._backward = True
+            elif float(d @ h) > 0:
+                self._backward = False
+        return wrap(self._heading + (math.pi if self._backward else 0.0))
+
+    def _heading_error(self) -> float:
+        """Commanded heading minus the heading of travel (heading mode: the commanded heading;
+        waypoint and circle: the guidance's desired heading)."""
+        g = self.heading_ctl.guidance
+        if g is None or self._desired is None:
+            return 0.0
+        ref = g.heading if g.mode == "heading" else self._desired
+        return wrap(ref - self._travel_heading())
 
     def _tilt(self, t: float, st: ObjectState, side: int, u: float,
               along_yg: bool = False) -> None:
@@ -461,8 +494,9 @@ class Gait:
                     self.e_desired:
                 self._set_phase("WALK", t)
                 if self.heading_ctl.guidance is None:
-                    pos = self._position()
-                    h = self._heading if math.isfinite(self._heading) else self._lean_heading()
+                    pos = self._guidance_position(st)
+                    h = (self._travel_heading() if math.isfinite(self._heading)
+                         else self._lean_heading())
                     self.heading_ctl.set(Guidance("heading", heading=h,
                                                   origin=(float(pos[0]), float(pos[1]))))
         elif phase == "WALK":

@@ -72,7 +72,7 @@ class HeadingController:
             d = np.array([math.cos(g.heading), math.sin(g.heading)])
             n = np.array([-d[1], d[0]])
             cross = float((np.array([x, y]) - np.array(g.origin)) @ n)
-            return wrap(g.heading - math.atan2(cross, self.lookahead))
+            return wrap(g.heading - math.atan2(cross, 4.0 * self.lookahead))
         if g.mode == "waypoint":
             dx, dy = g.target[0] - x, g.target[1] - y
             if math.hypot(dx, dy) <= g.tolerance:

@@ -374,6 +374,9 @@ class ClosedLoopSim:
         return out
 
     def _desired_heading_at(self, step) -> float:
+        g = self.gait.heading_ctl.guidance
+        if g is not None and g.mode == "heading":
+            return g.heading
         hd = step.heading + step.heading_error
         if math.isfinite(hd):
             return hd
