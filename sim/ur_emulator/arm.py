@@ -81,6 +81,8 @@ def trapezoid_duration(length: float, v: float, a: float) -> float:
 class ArmSim:
     """Joint-space state of one UR arm and its motion generator (no sockets, no clocks)."""
 
+    ROT_RADIUS = 0.5  # m per rad in movel's path length
+
     def __init__(self, model: K.URModel, q0: np.ndarray) -> None:
         self.model = model
         self.q = np.array(q0, dtype=float)
@@ -121,9 +123,25 @@ class ArmSim:
         t_start = self.tcp_matrix()
         K.ik_nearest(self.model, t_goal, self.q, self.tcp)  # raises if the goal is unreachable
         dist = float(np.linalg.norm(t_goal[:3, 3] - t_start[:3, 3]))
-        ang = float(np.linalg.norm(K.matrix_to_rotvec(t_start[:3, :3].T @ t_goal[:3, :3])))
-        length = dist if dist > 1e-6 else ang
-        v = min(v, self.model.tcp_speed_max) if dist > 1e-6 else v
+        rel = K.matrix_to_rotvec(t_start[:3, :3].T @ t_goal[:3, :3])
+        ang = float(np.linalg.norm(rel))
+        # one path parameter for translation and rotation: a rotation counts as ROT_RADIUS m
+        # per rad (the tool's rotational speed is v / ROT_RADIUS)
+        length = max(dist, ang * self.ROT_RADIUS)
+        v = min(v, self.model.tcp_speed_max)
+        # the planner keeps every joint under its speed limit: sample the path, clamp v
+        q, worst = self.q.copy(), 0.0
+        n = 24
+        for k in range(1, n + 1):
+            s = k / n
+            tk = np.eye(4)
+            tk[:3, 3] = t_start[:3, 3] + s * (t_goal[:3, 3] - t_start[:3, 3])
+            tk[:3, :3] = t_start[:3, :3] @ K.rotvec_to_matrix(s * rel)
+            qk = K.ik_nearest(self.model, tk, q, self.tcp)
+            worst = max(worst, float(np.max(np.abs(qk - q) / self.qd_max)) / (length / n))
+            q = qk
+        if worst > 0:
+            v = min(v, 0.95 / worst)
         self.motion = Motion(
             kind="movel", t0=t, pose_start=t_start, pose_goal=t_goal, v=v, a=a, length=length,
             duration=trapezoid_duration(length, v, a),
@@ -193,6 +211,8 @@ class ArmSim:
             target = np.eye(4)
             target[:3, 3] = m.pose_start[:3, 3] + s * (m.pose_goal[:3, 3] - m.pose_start[:3, 3])
             rel = K.matrix_to_rotvec(m.pose_start[:3, :3].T @ m.pose_goal[:3, :3])
+            if m.length <= 0:
+                s = 1.0
             target[:3, :3] = m.pose_start[:3, :3] @ K.rotvec_to_matrix(s * rel)
             try:
                 self.q = K.ik_nearest(self.model, target, self.q, self.tcp)

@@ -144,6 +144,7 @@ class URControllerEmulator:
         self.out_int = [0] * 48
         self.out_double = [0.0] * 48
         self.input_seen: dict[str, float] = {}
+        self.input_packages: dict[int, int] = {}  # per input recipe id
         # logs
         self.command_log: list[tuple[float, int, str]] = []
         self.unknown_commands: dict[int, int] = {}
@@ -390,6 +391,7 @@ class URControllerEmulator:
                 self._event(f"malformed data package for recipe {payload[0]} dropped")
                 return b""
             now = self.t
+            self.input_packages[payload[0]] = self.input_packages.get(payload[0], 0) + 1
             with self.lock:
                 self.in_regs.update(values)
                 for n in values:
