@@ -1,7 +1,7 @@
 """One TOML file per deployment: the object, the setting, the bus, and per service its kind,
 backend or robot type and parameters. Validated on load; an error names the field.
 
-    [deployment]  name, setting, object, nutation_deg, heading_deg
+    [deployment]  name, setting, object, team (options of planner.allocation.team_for_setting)
     [bus]         router = "tcp/127.0.0.1:7447"
     [gait]        passed to planner.gait.GaitConfig
     [services.<name>]  kind = router|sim|estimator|planner|robot|logger, backend, robot_type,
@@ -39,8 +39,6 @@ class DeploymentSection(_S):
     name: str = "rockwalk"
     setting: str = "single-arm-caging"
     object: str = "large-steel"
-    nutation_deg: float = 25.0
-    heading_deg: float = 0.0
     team: dict[str, Any] = msgspec.field(default_factory=dict)
 
 
@@ -178,9 +176,28 @@ class Deployment:
         except ObjectError as e:
             raise ConfigError(f"{self.path}: deployment.object: {e}") from None
 
+    def gait_config(self):
+        """planner.gait.GaitConfig from the [gait] table (ConfigError names a bad field)."""
+        from planner.gait import GaitConfig
+
+        try:
+            cfg = GaitConfig(**self.gait)
+            cfg.validate()
+        except TypeError as e:
+            raise ConfigError(f"{self.path}: gait: {e}") from None
+        except ValueError as e:
+            raise ConfigError(f"{self.path}: gait.{e}") from None
+        return cfg
+
     @property
     def nutation(self) -> float:
-        return math.radians(self.deployment.nutation_deg)
+        """The walking nutation (rad): the gait's target, which shapes a cable formation."""
+        return math.radians(self.gait_config().nutation)
+
+    @property
+    def upright(self) -> float:
+        """The start pose's nutation (rad): the gait starts from the upright object."""
+        return math.radians(self.gait_config().upright)
 
 
 def _convert(data: Any, t: type, where: str) -> Any:

@@ -28,17 +28,18 @@ def team(dep: Deployment):
 
 
 def c_start(dep: Deployment) -> np.ndarray:
-    """C at the start: above the origin at the height of the configured nutation."""
+    """C at the start: above the origin with the object upright (the gait's upright nutation),
+    where the gait's tip-forward begins."""
     obj = dep.load_object()
-    return np.array([0.0, 0.0, obj.height_for_nutation(dep.nutation)])
+    return np.array([0.0, 0.0, obj.height_for_nutation(dep.upright)])
 
 
 def q_start(dep: Deployment) -> np.ndarray:
-    """The object at rest (phi = 0) with C at c_start, heading along the configured heading."""
+    """The object at rest (phi = 0, psi = 0) with C at c_start."""
     from dynamics.kinematics import configuration
 
     obj = dep.load_object()
-    return configuration(obj, c_start(dep), dep.nutation)
+    return configuration(obj, c_start(dep), dep.upright)
 
 
 def rest_force(dep: Deployment) -> np.ndarray:
@@ -57,11 +58,11 @@ def rest_force(dep: Deployment) -> np.ndarray:
 
 def initial_robot_positions(dep: Deployment) -> dict[str, list[float]]:
     """Each robot's start position: the allocation of C at rest."""
-    from planner.allocation import allocate
+    from planner.allocation import allocate, heading_from_psi
     from planner.gait import CSample
 
     t = team(dep)
     c = c_start(dep)
     sample = CSample(t=0.0, position=c, velocity=np.zeros(3), acceleration=np.zeros(3))
-    targets = allocate(t, sample, rest_force(dep), np.radians(dep.deployment.heading_deg))
+    targets = allocate(t, sample, rest_force(dep), heading_from_psi(float(q_start(dep)[2])))
     return {tg.id: [float(v) for v in tg.position] for tg in targets}

@@ -62,22 +62,24 @@ class PlannerService(ServiceBase):
         self.last_state: ObjectState | None = None
         self.t_status = 0.0
         self.stale = False
-        self.heading = math.radians(dep.deployment.heading_deg)
 
     def setup(self) -> None:
         from services.layout import team
 
         self.team = team(self.dep)
+        from planner.gait import Gait
+        from services.layout import c_start
+
+        Gait(self.obj, self.dep.gait_config(), c_start(self.dep))  # warm the compiled kernels
         self.bus.subscribe(Keys.OBJECT_STATE, self.enqueue)
         for cmd in COMMANDS:
             self.bus.queryable(Keys.ctl("planner", cmd),
                                lambda q, c=cmd: self.queue.put((QUERY, (c, q))))
 
     def _make_gait(self, state: ObjectState) -> None:
-        from planner.gait import Gait, GaitConfig
+        from planner.gait import Gait
 
-        cfg = GaitConfig(**self.dep.gait)
-        self.gait = Gait(self.obj, cfg, np.asarray(state.C, float).copy())
+        self.gait = Gait(self.obj, self.dep.gait_config(), np.asarray(state.C, float).copy())
         self.log.info("gait ready, C at %s", np.round(state.C, 3).tolist())
 
     # --- messages ----------------------------------------------------------------------------
@@ -108,7 +110,7 @@ class PlannerService(ServiceBase):
         self._setpoints(state, m.t_meas, now)
 
     def _setpoints(self, state: ObjectState, t_meas: float, now: float) -> None:
-        from planner.allocation import allocate, force_at_c
+        from planner.allocation import allocate, force_at_c, heading_from_psi
 
         c = self.gait.sample(now)
         y = np.concatenate([state.q, state.qd])
@@ -116,7 +118,7 @@ class PlannerService(ServiceBase):
                         c.acceleration[0], c.acceleration[1]])
         _, lam = dae.accelerations(y, self.params, ref, np.zeros(3), 0.0, 0.0)
         force = force_at_c(self.obj, state.q, state.qd, lam)
-        targets = allocate(self.team, c, force, self.heading_now())
+        targets = allocate(self.team, c, force, heading_from_psi(state.psi), g_point=state.G)
         self.seq += 1
         phase = str(self.gait.phase)
         for tg in targets:
@@ -128,11 +130,6 @@ class PlannerService(ServiceBase):
                 t_meas=t_meas, robot_id=tg.id, position=pos.tolist(), velocity=vel.tolist(),
                 acceleration=[0.0, 0.0, 0.0], deadline=now + self.p.deadline_s,
                 t_pub=time.monotonic(), seq=self.seq, phase=phase))
-
-    def heading_now(self) -> float:
-        st = self.gait.status() if self.gait is not None else {}
-        h = st.get("heading")
-        return float(h) if isinstance(h, (int, float)) and math.isfinite(h) else self.heading
 
     def _publish_events(self, t: float) -> None:
         events = self.gait.events

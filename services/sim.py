@@ -25,7 +25,7 @@ def _l(v) -> list[float]:
 
 def _wxyz(R: np.ndarray) -> list[float]:
     q = _quat(R)
-    return [q["w"], q["x"], q["y"], q["z"]]
+    return [float(q["w"]), float(q["x"]), float(q["y"]), float(q["z"])]
 
 
 class SimService(ServiceBase):
@@ -52,7 +52,8 @@ class SimService(ServiceBase):
         self.robot_ids = order
 
         def c_of(positions: list[np.ndarray]) -> np.ndarray:
-            return np.asarray(c_from_robots(tm, positions)[0], float)
+            hint = self.world.truth()["C"] if self.world is not None else None
+            return np.asarray(c_from_robots(tm, positions, c_hint=hint)[0], float)
 
         self.world = World(obj, q_start(self.dep), c_of, dt=1.0 / self.p.rate_hz,
                            c_spin=self.p.c_spin, t0=time.monotonic(),

@@ -1,9 +1,10 @@
 """The `sim` robot: a first-order lag plus a transport latency, no device emulator.
 
-A setpoint (position p_sp, velocity feed-forward v_sp) takes effect `latency` seconds after it
-arrives; from then the commanded point moves as p_cmd(t) = p_sp + v_sp (t - t_sp) and the
-attachment point follows it with the first-order lag dp/dt = dp_cmd/dt + (p_cmd - p) / tau,
-integrated exactly (the error decays as exp(-dt / tau)). Config: tau, latency, initial_position,
+A setpoint (position p_sp, velocity v_sp) takes effect `latency` seconds after it arrives; from
+then the commanded point moves as p_cmd(t) = p_sp + v_sp (t - t_sp) and the attachment point
+follows it with the first-order lag dp/dt = (p_cmd - p) / tau (the model of sim/closedloop's
+robots), or with `feedforward = true` dp/dt = v_sp + (p_cmd - p) / tau; both integrated exactly
+for the linear p_cmd. Config: tau, latency, feedforward, initial_position,
 and state_file: where the robot's physical position persists across a restart of its service
 (a real arm does not jump when its service restarts; without the file it would).
 """
@@ -28,8 +29,9 @@ class SimRobot(Robot):
 
     def __init__(self, robot_id: str, config: dict[str, Any]) -> None:
         super().__init__(robot_id, config)
-        self.tau = float(config.get("tau", 0.03))
-        self.latency = float(config.get("latency", 0.005))
+        self.tau = float(config.get("tau", 0.02))
+        self.latency = float(config.get("latency", 0.0))
+        self.feedforward = bool(config.get("feedforward", False))
         if not (self.tau > 0 and self.latency >= 0):
             raise ValueError(f"sim robot {robot_id}: need tau > 0 and latency >= 0, got "
                              f"tau={self.tau}, latency={self.latency}")
@@ -59,8 +61,12 @@ class SimRobot(Robot):
             if h > 0:
                 cmd0 = self.p_sp + self.v_sp * (self.t - self.t_sp)
                 cmd1 = self.p_sp + self.v_sp * (t_next - self.t_sp)
-                e = (self.p - cmd0) * math.exp(-h / self.tau)
-                p_new = cmd1 + e
+                decay = math.exp(-h / self.tau)
+                if self.feedforward:
+                    p_new = cmd1 + (self.p - cmd0) * decay
+                else:  # the lag on a ramp: steady error -v_sp tau
+                    lag = self.v_sp * self.tau
+                    p_new = cmd1 - lag + (self.p - cmd0 + lag) * decay
                 self.v = (p_new - self.p) / h
                 self.p = p_new
             self.t = t_next
@@ -74,8 +80,11 @@ class SimRobot(Robot):
             return
         self._t_saved = self.t
         tmp = self.state_file.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"position": self.p.tolist(), "t": self.t}))
-        tmp.replace(self.state_file)
+        try:
+            tmp.write_text(json.dumps({"position": self.p.tolist(), "t": self.t}))
+            tmp.replace(self.state_file)
+        except OSError:  # the run directory went away: the model itself is unaffected
+            pass
 
     async def connect(self) -> None:
         self.mode = "ready"

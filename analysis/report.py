@@ -1,0 +1,285 @@
+"""The report of a run, from its MCAP log alone (complete or torn).
+
+Columns of the paper's table: steps, net forward distance, distance per step, spinning
+amplitude mean and std; plus the oscillation energy, the latency from measurement to setpoint
+at the robot (the robot states carry the measurement time and the arrival time of the last
+setpoint they executed), the health counters of every service, decode errors, whether the
+object fell, and the robots. Motion comes from the sim's ground truth when the log has it
+(SITL), otherwise from the estimated object state.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.mcaplog import is_complete, iter_messages
+
+KEYS = ("steps", "net_forward_m", "forward_per_step_m", "amplitude_deg_mean",
+        "amplitude_deg_std", "latency_ms_p50", "latency_ms_p99", "decode_errors", "fell",
+        "robots")
+
+
+class RunLog:
+    """The decoded series of one log."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.complete = is_complete(self.path)
+        self.truth: list[dict] = []
+        self.state: list[dict] = []
+        self.events: list[dict] = []
+        self.status: list[dict] = []
+        self.health: dict[tuple[str, int], dict] = {}
+        self.robot_states: dict[str, list[dict]] = defaultdict(list)
+        self.setpoints: dict[str, int] = defaultdict(int)
+        self.topics: dict[str, int] = defaultdict(int)
+        self.schemas: dict[str, str] = {}
+        self.undecodable = 0
+        for m in iter_messages(self.path):
+            self.topics[m.topic] += 1
+            self.schemas[m.topic] = m.schema
+            if not m.topic.startswith("rw/"):
+                continue
+            try:
+                d = json.loads(m.data)
+            except ValueError:
+                self.undecodable += 1
+                continue
+            if not isinstance(d, dict):
+                self.undecodable += 1
+                continue
+            t = m.topic
+            if t == "rw/1/sim/truth":
+                self.truth.append(d)
+            elif t == "rw/1/object/state":
+                self.state.append(d)
+            elif t == "rw/1/gait/event":
+                self.events.append(d)
+            elif t == "rw/1/gait/status":
+                self.status.append(d)
+            elif t.startswith("rw/1/health/"):
+                if "service" in d and "pid" in d:
+                    self.health[(d["service"], d["pid"])] = d
+            elif t.startswith("rw/1/robot/") and t.endswith("/state"):
+                self.robot_states[t.split("/")[3]].append(d)
+            elif t.startswith("rw/1/robot/") and t.endswith("/setpoint"):
+                self.setpoints[t.split("/")[3]] += 1
+
+    def motion(self) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(source, t, q (n,5), G (n,3), D (n,3), energy_osc (n,)) of the object."""
+        src, rows = ("truth", self.truth) if self.truth else ("estimate", self.state)
+        rows = [r for r in rows if "q" in r and "G" in r]
+        if not rows:
+            z = np.zeros((0, 3))
+            return src, np.zeros(0), np.zeros((0, 5)), z, z, np.zeros(0)
+        t = np.array([r["t_meas"] for r in rows])
+        q = np.array([r["q"] for r in rows])
+        G = np.array([r["G"] for r in rows])
+        D = np.array([r["D"] for r in rows])
+        e = np.array([r.get("energy_osc", 0.0) for r in rows])
+        return src, t, q, G, D, e
+
+
+def _walk_window(log: RunLog) -> tuple[float, float]:
+    """[start, end] of walking: from the first status in a walking phase to the last."""
+    walking = [s["t_meas"] for s in log.status if s.get("phase") in ("SWING_UP", "WALK", "STOP")]
+    if not walking:
+        return -math.inf, math.inf
+    return min(walking), max(walking)
+
+
+def _latency(log: RunLog) -> np.ndarray:
+    """Measurement -> setpoint arrival at the robot (s), one value per executed setpoint."""
+    out = []
+    for states in log.robot_states.values():
+        seen = set()
+        for s in states:
+            seq = s.get("sp_seq", -1)
+            if seq < 0 or seq in seen:
+                continue
+            seen.add(seq)
+            lat = s["sp_t_recv"] - s["sp_t_meas"]
+            if 0.0 <= lat < 10.0:
+                out.append(lat)
+    return np.array(out)
+
+
+def _amplitudes(t: np.ndarray, phi: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """|phi| at each extreme of the rocking between t0 and t1 (one per step)."""
+    sel = (t >= t0) & (t <= t1)
+    t, phi = t[sel], phi[sel]
+    amps = []
+    if len(phi) < 3:
+        return np.zeros(0)
+    sign = np.sign(phi)
+    cross = np.flatnonzero(np.diff(sign) != 0)
+    for a, b in zip(cross[:-1], cross[1:], strict=True):
+        amps.append(float(np.max(np.abs(phi[a + 1:b + 1]))))
+    return np.array(amps)
+
+
+def analyse(path: str | Path) -> dict[str, Any]:
+    """The report dict (KEYS first, then details)."""
+    log = RunLog(path)
+    src, t, q, G, D, e_osc = log.motion()
+    t0, t1 = _walk_window(log)
+    ends = [ev for ev in log.events if ev.get("kind") == "end"]
+    steps = len(ends)
+    if len(t):
+        psi0 = float(q[0, 2])
+        heading = psi0 + math.pi / 2  # the lean direction x_g at the start (heading_from_psi)
+        direction = np.array([math.cos(heading), math.sin(heading)])
+        net = float((D[-1, :2] - D[0, :2]) @ direction)
+        path_len = float(np.sum(np.linalg.norm(np.diff(G[:, :2], axis=0), axis=1)))
+    else:
+        net, path_len = 0.0, 0.0
+    ext = np.array([abs(ev["data"]["extreme"]) for ev in ends
+                    if isinstance(ev.get("data"), dict) and "extreme" in ev["data"]
+                    and ev.get("phase") == "WALK"])
+    if len(ext) == 0 and len(t):
+        ext = _amplitudes(t, q[:, 4], t0, t1)
+    lat = _latency(log)
+    fell = any(r.get("fell") for r in log.truth) or bool(
+        len(q) and np.max(np.abs(q[:, 3])) > math.radians(80.0))
+    health = {}
+    decode_errors = 0
+    for (svc, _pid), h in log.health.items():  # first-seen order: incarnations in turn
+        prev = health.get(svc)
+        cur = {k: h.get(k, 0) for k in ("msgs_in", "msgs_out", "decode_errors",
+                                        "deadline_misses")}
+        cur["counters"] = h.get("counters", {})
+        cur["restarts"] = 0
+        if prev is not None:  # restarted: counters of every incarnation add up
+            cur["restarts"] = prev["restarts"] + 1
+            for k in ("msgs_in", "msgs_out", "decode_errors", "deadline_misses"):
+                cur[k] += prev[k]
+            for k, v in prev["counters"].items():
+                cur["counters"][k] = cur["counters"].get(k, 0) + v
+        health[svc] = cur
+    decode_errors = sum(h["decode_errors"] for h in health.values())
+    robots = {}
+    for rid, states in sorted(log.robot_states.items()):
+        pos = np.array([s["position"] for s in states])
+        robots[rid] = {"states": len(states), "setpoints": log.setpoints.get(rid, 0),
+                       "holding_samples": sum(1 for s in states if s.get("holding")),
+                       "rejected": max((s.get("rejected", 0) for s in states), default=0),
+                       "travel_m": float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
+                       if len(pos) > 1 else 0.0}
+    walk = (t >= t0) & (t <= t1) if len(t) else np.zeros(0, bool)
+    phases = []
+    for s in log.status:
+        if not phases or phases[-1] != s.get("phase"):
+            phases.append(s.get("phase"))
+    last_status = log.status[-1]["data"] if log.status else {}
+    report = {
+        "steps": steps,
+        "net_forward_m": net,
+        "forward_per_step_m": net / steps if steps else 0.0,
+        "amplitude_deg_mean": float(np.degrees(ext.mean())) if len(ext) else 0.0,
+        "amplitude_deg_std": float(np.degrees(ext.std())) if len(ext) else 0.0,
+        "latency_ms_p50": float(np.percentile(lat, 50) * 1e3) if len(lat) else None,
+        "latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if len(lat) else None,
+        "decode_errors": int(decode_errors),
+        "fell": bool(fell),
+        "robots": robots,
+        "motion_source": src,
+        "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
+        "walk_steps": int(last_status.get("walk_steps", 0) or 0) if last_status else 0,
+        "g_path_m": path_len,
+        "energy_osc_mean_j": float(e_osc[walk].mean()) if walk.any() else 0.0,
+        "energy_desired_j": last_status.get("energy_desired") if last_status else None,
+        "phases": phases,
+        "abort_reasons": last_status.get("reasons", []) if last_status else [],
+        "latency_samples": int(len(lat)),
+        "health": health,
+        "log_complete": log.complete,
+        "topics": dict(log.topics),
+    }
+    return report
+
+
+def markdown(report: dict[str, Any], plots: list[str] | None = None) -> str:
+    """report.md: the table, the counters and the plots."""
+    r = report
+    lines = ["# rockwalk run report", "",
+             "| steps | net forward (m) | per step (m) | amplitude (deg) | fell |",
+             "|---|---|---|---|---|",
+             f"| {r['steps']} | {r['net_forward_m']:.3f} | {r['forward_per_step_m']:.4f} | "
+             f"{r['amplitude_deg_mean']:.1f} ± {r['amplitude_deg_std']:.1f} | {r['fell']} |", ""]
+    lat = ("n/a" if r["latency_ms_p50"] is None else
+           f"p50 {r['latency_ms_p50']:.2f} ms, p99 {r['latency_ms_p99']:.2f} ms "
+           f"({r['latency_samples']} setpoints)")
+    lines += [f"- latency measurement -> setpoint at the robot: {lat}",
+              f"- oscillation energy while walking: {r['energy_osc_mean_j']:.4f} J "
+              f"(desired {r['energy_desired_j']})",
+              f"- phases: {' -> '.join(str(p) for p in r['phases'])}",
+              f"- abort reasons: {r['abort_reasons'] or 'none'}",
+              f"- decode errors: {r['decode_errors']}; log complete: {r['log_complete']}; "
+              f"motion from {r['motion_source']}", "",
+              "| service | in | out | decode errors | deadline misses | restarts | counters |",
+              "|---|---|---|---|---|---|---|"]
+    for name, h in r["health"].items():
+        lines.append(f"| {name} | {h['msgs_in']} | {h['msgs_out']} | {h['decode_errors']} | "
+                     f"{h['deadline_misses']} | {h['restarts']} | {json.dumps(h['counters'])} |")
+    lines += ["", "| robot | states | setpoints | holding samples | rejected | travel (m) |",
+              "|---|---|---|---|---|---|"]
+    for rid, rb in r["robots"].items():
+        lines.append(f"| {rid} | {rb['states']} | {rb['setpoints']} | {rb['holding_samples']} |"
+                     f" {rb['rejected']} | {rb['travel_m']:.3f} |")
+    for p in plots or []:
+        lines += ["", f"![{Path(p).stem}]({Path(p).name})"]
+    return "\n".join(lines) + "\n"
+
+
+def plots(path: str | Path, out_dir: str | Path) -> list[str]:
+    """Fig. 9(a)-like: path of G, D and C seen from above; Fig. 9(b)-like: spin, nutation and
+    oscillation energy over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    log = RunLog(path)
+    src, t, q, G, D, e = log.motion()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = []
+    if not len(t):
+        return files
+    C = np.array([r["C"] for r in (log.truth or log.state)])
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.plot(G[:, 0], G[:, 1], "r-", lw=0.8, label="contact point G")
+    ax.plot(D[:, 0], D[:, 1], "k-", lw=0.8, label="disk centre D")
+    ax.plot(C[:, 0], C[:, 1], "b-", lw=0.8, label="control point C")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"path seen from above ({src})")
+    ax.legend()
+    f = out_dir / "fig9a_path.png"
+    fig.savefig(f, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    files.append(str(f))
+    tt = t - t[0]
+    fig, axs = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    axs[0].plot(tt, np.degrees(q[:, 4]), lw=0.8)
+    axs[0].set_ylabel("spin phi (deg)")
+    axs[1].plot(tt, np.degrees(q[:, 3]), lw=0.8)
+    axs[1].set_ylabel("nutation theta (deg)")
+    axs[2].plot(tt, e, lw=0.8)
+    axs[2].set_ylabel("E_osc (J)")
+    axs[2].set_xlabel("t (s)")
+    for ev in log.events:
+        if ev.get("kind") == "end":
+            axs[0].axvline(ev["t_meas"] - t[0], color="0.8", lw=0.5)
+    f = out_dir / "fig9b_spin_nutation.png"
+    fig.savefig(f, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    files.append(str(f))
+    return files

@@ -1,0 +1,37 @@
+"""`rockwalk report RUN.mcap [--json] [--plots DIR]`: the run's figures from its log alone."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from cli.common import CliError, add_json_flag, emit
+
+
+def register(sub) -> None:
+    p = sub.add_parser("report", help="analyse a run's MCAP log: steps, distance, amplitude, "
+                                      "latency, health")
+    p.add_argument("log", help="the run's MCAP file (a torn one is read up to its last chunk)")
+    p.add_argument("--plots", metavar="DIR", help="also write Fig. 9(a)/(b)-like plots here")
+    p.add_argument("--full", action="store_true", help="print every field, not just the table")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from analysis.report import KEYS, analyse, plots
+
+    path = Path(args.log)
+    if not path.is_file():
+        raise CliError(f"{path} does not exist")
+    try:
+        rep = analyse(path)
+    except Exception as e:  # noqa: BLE001 - a file that is not MCAP at all
+        raise CliError(f"cannot read {path} as an MCAP log: {e}") from None
+    if args.plots:
+        rep["plots"] = plots(path, args.plots)
+    if args.json or args.full:
+        emit(rep, args.json, title=str(path))
+    else:
+        emit({k: rep[k] for k in KEYS if k != "robots"} | {"robots": list(rep["robots"])},
+             False, title=str(path))
+    return 0

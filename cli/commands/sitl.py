@@ -1,0 +1,188 @@
+"""`rockwalk sitl --setting S [--robot-type sim] --duration SECONDS --out DIR`: the whole system
+as separate processes over a real zenoh router: launch the SITL deployment of S, start the
+gait, walk, stop, and write DIR/run.mcap, DIR/report.json, DIR/report.md and the plots."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from cli.common import CliError, add_json_flag, emit
+
+CONFIGS = Path(__file__).resolve().parent.parent.parent / "services" / "configs"
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sitl", help="run a SITL walk end to end and report it")
+    p.add_argument("--setting", default="single-arm-caging",
+                   help="single-arm-caging (default), single-quad-caging, dual-arm-cable, "
+                        "dual-quad-cable, or a deployment TOML file")
+    p.add_argument("--robot-type", default="sim", help="make every robot this type (sim)")
+    p.add_argument("--duration", type=float, default=75.0,
+                   help="seconds of walking after the start command (default 75)")
+    p.add_argument("--out", default="runs/sitl", help="run directory (default runs/sitl)")
+    p.add_argument("--verbose", action="store_true", help="also print the services' log")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def config_for(setting: str) -> Path:
+    p = Path(setting)
+    if p.suffix == ".toml":
+        if not p.is_file():
+            raise CliError(f"deployment file {p} does not exist")
+        return p
+    p = CONFIGS / f"{setting}.toml"
+    if not p.is_file():
+        have = ", ".join(sorted(f.stem for f in CONFIGS.glob("*.toml")))
+        raise CliError(f"no SITL config for setting '{setting}'; have: {have}")
+    return p
+
+
+class Tee:
+    """The launcher's one log stream: into the run's launch.log, and stderr if verbose."""
+
+    def __init__(self, path: Path, echo: bool) -> None:
+        self.f = open(path, "w")  # noqa: SIM115 - closed by close()
+        self.echo = echo
+
+    def write(self, s: str) -> None:
+        self.f.write(s)
+        if self.echo:
+            sys.stderr.write(s)
+
+    def flush(self) -> None:
+        self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def wait_planner(session, timeout: float) -> dict:
+    from services.bus import call
+    from services.messages import Keys
+
+    deadline = time.monotonic() + timeout
+    last = "no answer"
+    while time.monotonic() < deadline:
+        try:
+            ans = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
+            if ans.get("ok"):
+                return ans
+            last = ans.get("error", str(ans))
+        except (TimeoutError, RuntimeError) as e:
+            last = str(e)
+        time.sleep(0.3)
+    raise CliError(f"the planner was not ready within {timeout:.0f} s: {last}")
+
+
+def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
+             verbose: bool = False, kill: list[tuple[float, str]] | None = None,
+             progress_cb=None) -> dict:
+    """Run one SITL walk; returns the report (also written to out/). `kill`: (seconds after
+    the start command, service) pairs to SIGKILL mid-run (fault injection)."""
+    from services.bus import BusConfig, call, open_session
+    from services.config import ConfigError, load_deployment, with_robot_type
+    from services.launcher import Launcher, free_port
+    from services.messages import Keys
+
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("run*.mcap"):
+        old.unlink()
+    for old in out.glob("robot-*.json"):
+        old.unlink()
+    src = config_for(setting)
+    text = src.read_text()
+    if robot_type:
+        text = with_robot_type(text, robot_type)
+    cfg = out / "deployment.toml"
+    cfg.write_text(text)
+    router = f"tcp/127.0.0.1:{free_port()}"
+    env = {"RW_ROUTER": router, "RW_RUN_DIR": str(out.resolve())}
+    os.environ.update(env)
+    try:
+        dep = load_deployment(cfg)
+    except ConfigError as e:
+        raise CliError(str(e)) from None
+    tee = Tee(out / "launch.log", verbose)
+    launcher = Launcher(cfg, dep, out=tee, env=env)
+    answers: dict = {}
+    t_start = time.monotonic()
+    try:
+        launcher.start()
+        session = open_session(BusConfig(mode="client", connect=[router]), timeout=20.0)
+        try:
+            wait_planner(session, 90.0)
+            answers["start"] = call(session, Keys.ctl("planner", "start"), {})
+            if not answers["start"].get("ok"):
+                raise CliError(f"the planner refused start: {answers['start']}")
+            t0 = time.monotonic()
+            pending = sorted(kill or [])
+            while (el := time.monotonic() - t0) < duration:
+                while pending and el >= pending[0][0]:
+                    _, name = pending.pop(0)
+                    p = launcher.proc(name)
+                    if p.popen is not None:
+                        launcher.emit(f"fault injection: SIGKILL {name}")
+                        p.popen.kill()
+                if progress_cb:
+                    progress_cb(el / duration)
+                time.sleep(0.2)
+            try:
+                answers["stop"] = call(session, Keys.ctl("planner", "stop"), {})
+                for _ in range(60):  # let STOP and RAISE finish
+                    st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
+                    if st.get("phase") in ("IDLE", "ABORT"):
+                        break
+                    time.sleep(0.5)
+                answers["status"] = st
+            except (TimeoutError, RuntimeError) as e:
+                answers["stop_error"] = str(e)
+        finally:
+            session.close()
+    finally:
+        launcher.stop()
+        tee.close()
+    from analysis.report import analyse, markdown, plots
+
+    log = out / "run.mcap"
+    if not log.is_file():
+        raise CliError(f"no log was written ({log}); see {out / 'launch.log'}")
+    rep = analyse(log)
+    figs = plots(log, out)
+    rep["plots"] = [Path(f).name for f in figs]
+    rep["setting"] = dep.deployment.setting
+    rep["robot_type"] = robot_type or "as configured"
+    rep["wall_s"] = time.monotonic() - t_start
+    rep["restarts"] = {p.name: p.restarts for p in launcher.procs}
+    rep["commands"] = {k: v for k, v in answers.items() if k != "status"}
+    (out / "report.json").write_text(json.dumps(_clean(rep), indent=1) + "\n")
+    (out / "report.md").write_text(markdown(rep, figs))
+    return rep
+
+
+def _clean(v):
+    from cli.common import _clean as c
+
+    return c(v)
+
+
+def run(args) -> int:
+    from analysis.report import KEYS
+    from cli.common import progress
+
+    if not args.duration > 0:
+        raise CliError("--duration must be > 0 s")
+    out = Path(args.out)
+    with progress(not args.json) as bar:
+        task = bar.add_task(f"sitl {args.setting}", total=1.0)
+        rep = run_sitl(args.setting, args.robot_type, args.duration, out, args.verbose,
+                       progress_cb=lambda f: bar.update(task, completed=f))
+    emit({k: rep[k] for k in KEYS} | {"report": str(out / "report.md")}, args.json,
+         title=f"sitl {args.setting}")
+    if not args.json:
+        print(f"report: {out / 'report.md'} (json: {out / 'report.json'}, log: {out / 'run.mcap'})")
+    return 0
