@@ -202,9 +202,10 @@ class Multirotor:
             self.on_ground = False
             self.velocity += acc * dt
             self.position += self.velocity * dt
-            if self.position[2] < self.ground_z:
+            if self.position[2] < self.ground_z:  # touchdown: the ground stops the fall
                 self.position[2] = self.ground_z
-                self.velocity[2] = max(self.velocity[2], 0.0)
+                self.velocity[:] = 0.0
+                self.on_ground = True
         self.acceleration = acc
         # battery: electrical power ~ thrust^1.5 (momentum theory), scaled to hover power at 20 %
         if self.thrust > 0:
