@@ -47,8 +47,8 @@ def check_pose(obj: ObjectModel, nutation: float, amplitude: float) -> None:
 
 def release_state(obj: ObjectModel, nutation: float, amplitude: float,
                   c: np.ndarray | None = None, psi: float = 0.0) -> np.ndarray:
-    """y0 = (q, 0): at rest at spin `amplitude`, C at (c_x, c_y, L cos(nutation))."""
-    check_pose(obj, nutation, amplitude)
+    """y0 = (q, 0): at rest at spin `amplitude` (either sign), C at (c_x, c_y, L cos(nutation))."""
+    check_pose(obj, nutation, abs(amplitude))
     c = np.zeros(3) if c is None else np.asarray(c, dtype=float)
     q = kinematics.configuration(obj, c, nutation=nutation, phi=amplitude, psi=psi)
     return np.concatenate([q, np.zeros(5)])

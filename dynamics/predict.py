@@ -23,7 +23,8 @@ The paper states the method in three sentences; this is our reading, made comput
 3. Steps alternate sides (the next one runs from +A to -A', tilt to -A, mirrored), so the yaw of
    the left and right tilts cancels and a two-step cycle is a pure translation of the whole
    pose; the net forward distance per step is half of it, measured on C'. As a cross-check we
-   also give the compass estimate chord * sin(|precession|), the pivot-walk approximation.
+   also give the compass estimate chord * sin(|precession| / 2): a rigid two-footed walker with
+   its feet a chord apart that pivots alternately by +-precession about each foot.
 4. Speed: a step takes half a period of free rocking at amplitude A (`period.period_quadrature`),
    the fastest achievable; speed = forward per step / (T / 2).
 
@@ -107,7 +108,7 @@ class Prediction:
     tilt: float                 # m, horizontal displacement of C per tilt
     precession: float           # rad, yaw of the object per tilt (alternating sign)
     forward_per_step: float     # m, net, from the two-step cycle
-    forward_compass: float      # m, chord * sin(|precession|), cross-check
+    forward_compass: float      # m, chord * sin(|precession| / 2), cross-check
     heading_drift: float        # rad per cycle (zero by symmetry; a check)
     period: float               # s, free rocking at amplitude A
     speed: float                # m/s, forward per step / (period / 2)
@@ -144,6 +145,6 @@ def predict(obj: ObjectModel, nutation: float, amplitude: float, loss: float,
     fwd = float(np.linalg.norm(cs_arr[-1] - cs_arr[0])) / (2 * cycles)
     T = period_quadrature(obj, nutation, amplitude)
     return Prediction(amplitude=amplitude, amplitude_end=a_end, tilt=u, precession=precession,
-                      forward_per_step=fwd, forward_compass=chord * abs(math.sin(precession)),
+                      forward_per_step=fwd, forward_compass=chord * abs(math.sin(0.5 * precession)),
                       heading_drift=(psis[-1] - psis[0]) / cycles, period=T,
                       speed=fwd / (0.5 * T), chord=chord, c_path=cs_arr)
