@@ -38,8 +38,8 @@ class StepEvent:
 class StepDetector:
     """Feeds on (t, phi, phi_dot) samples; returns the events they complete."""
 
-    def __init__(self, rate_band: float = 0.08, spin_band: float = math.radians(1.0),
-                 min_extreme: float = math.radians(1.0), refractory: float = 0.08) -> None:
+    def __init__(self, rate_band: float = 0.04, spin_band: float = math.radians(0.4),
+                 min_extreme: float = math.radians(0.5), refractory: float = 0.08) -> None:
         if rate_band <= 0 or spin_band <= 0:
             raise ValueError("hysteresis bands must be > 0")
         self.rate_band = rate_band

@@ -60,7 +60,7 @@ class GaitConfig:
     loss_guess: float = 0.04          # energy loss per free step assumed for the feed-forward
     u_max: float = 0.08               # largest tilt (m)
     u_stop: float = 0.05              # largest energy-removing tilt in STOP (m)
-    kick: float = 0.06                # first tilt of the swing-up (m)
+    kick: float = 0.08                # first tilt of the swing-up (m)
     poles: tuple[float, float, float] = (0.55, 0.55, 0.0)   # energy error poles per step
     identify: bool = True             # RLS identification of eq. 7
     tilt_mode: str = "model"          # "model": along the model's steepest pumping; "y_g": paper
@@ -145,6 +145,16 @@ class Gait:
             k_model = abs(gy)
         if kappa0 is None:
             kappa0 = k_model
+        # the pumping direction changes with the amplitude for some objects: a small table
+        amps = sorted({min(config.amplitude, a) for a in (5.0, 12.0, 25.0)} | {config.amplitude})
+        self._dir_table = []
+        for a in amps:
+            ay, ax = pumping_gradient(obj, config.nutation, a, config.tilt_time)
+            if config.tilt_mode == "model":
+                n = math.hypot(ay, ax)
+                self._dir_table.append((a, ay / n, ax / n))
+            else:
+                self._dir_table.append((a, math.copysign(1.0, ay), 0.0))
         self.energy = EnergyController(
             kappa0=kappa0, loss0=config.loss_guess * self.e_desired, u_min=0.0,
             u_max=config.u_max, poles=config.poles, identify=config.identify)
@@ -162,6 +172,8 @@ class Gait:
         self.state: ObjectState | None = None
         self._middle_headings: list[float] = []
         self._backward = False
+        self._kick_t = math.inf
+        self._kick_side = 1
         self._heading = math.nan
         self._desired: float | None = None
         self._steer = 0.0
@@ -442,6 +454,8 @@ class Gait:
                 self._backward = True
             elif float(d @ h) > 0:
                 self._backward = False
+        self._kick_t = math.inf
+        self._kick_side = 1
         return wrap(self._heading + (math.pi if self._backward else 0.0))
 
     def _heading_error(self) -> float:
@@ -453,6 +467,13 @@ class Gait:
         ref = g.heading if g.mode == "heading" else self._desired
         return wrap(ref - self._travel_heading())
 
+    def _direction_for(self, amplitude: float) -> tuple[float, float]:
+        """Unit tilt direction (along y_g, along x_g) for the spin amplitude (rad), from the
+        model's pumping gradients tabulated over amplitudes (nearest entry)."""
+        a = math.degrees(amplitude)
+        best = min(self._dir_table, key=lambda r: abs(r[0] - a))
+        return best[1], best[2]
+
     def _tilt(self, t: float, st: ObjectState, side: int, u: float,
               along_yg: bool = False) -> None:
         """Tilt C by u along y_g, away from the equilibrium (at an extreme of sign `side`, +y_g
@@ -460,7 +481,7 @@ class Gait:
         if abs(u) < 1e-6:
             return
         xg, yg = tilt_frame(st.psi)
-        dy, dx = (1.0, 0.0) if along_yg else self.tilt_direction
+        dy, dx = (1.0, 0.0) if along_yg else self._direction_for(abs(st.phi))
         direction = -side * dy * yg + dx * xg
         lim = lateral_limits(self.obj, np.asarray(st.q, float), self.cfg.friction)
         a_max = lim.symmetric
@@ -487,10 +508,16 @@ class Gait:
             if t >= self._tip_done_at and not self.traj.busy(t):
                 self._set_phase("SWING_UP", t)
                 self.energy.set_setpoint(self.e_desired, reset_integral=True)
-                side = 1 if st.phi >= 0 else -1
-                self._tilt(t, st, -side, self.cfg.kick, along_yg=True)  # kick away from phi = 0
+                self._kick_side = -1 if st.phi >= 0 else 1
+                self._kick_t = t
+                self._tilt(t, st, self._kick_side, self.cfg.kick, along_yg=True)  # the kick
         elif phase == "SWING_UP":
-            if self.steps and self.steps[-1].energy >= (1 - self.cfg.swingup_tolerance) * \
+            if not self.steps and t - self._kick_t > 2.0:
+                # the kick left the object below the detection threshold: kick again
+                self._kick_t = t
+                self._kick_side = -self._kick_side
+                self._tilt(t, st, self._kick_side, self.cfg.kick, along_yg=True)
+            elif self.steps and self.steps[-1].energy >= (1 - self.cfg.swingup_tolerance) * \
                     self.e_desired:
                 self._set_phase("WALK", t)
                 if self.heading_ctl.guidance is None:

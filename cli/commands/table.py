@@ -1,0 +1,92 @@
+"""`rockwalk table`: the Fig. 9(c) table (single-arm rock and walk on the lab floor) from the
+closed-loop simulation, side by side with the paper's measured figures."""
+
+from __future__ import annotations
+
+import argparse
+
+from cli.common import CliError, add_json_flag, emit, progress
+
+# Fig. 9(c): (object, nutation deg) -> (net forward per step cm, amplitude deg mean, std)
+PAPER = {
+    ("small-steel", 20.0): (0.67, 39.9, 4.0),
+    ("medium-steel", 20.0): (0.75, 40.3, 2.1),
+    ("large-steel", 20.0): (1.07, 39.5, 0.6),
+    ("large-steel", 25.0): (0.93, 37.7, 0.6),
+    ("large-steel", 30.0): (0.84, 36.9, 0.6),
+}
+# Sec. VII-F1b: the moai replica, nutation 15 deg, amplitude 20 deg, 15 % loss per step:
+# 4.1 cm per step predicted by the paper's model (not a measurement)
+MOAI = ("moai", 15.0, 20.0, 0.15, 4.1)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("table", help="Fig. 9(c) table from simulation next to the paper's")
+    p.add_argument("--steps", type=int, default=60, help="walking steps per row")
+    p.add_argument("--loss", type=float, default=0.04, help="energy loss per free step")
+    p.add_argument("--amplitude", type=float, default=40.0, help="spin amplitude (deg)")
+    p.add_argument("--no-moai", action="store_true", help="leave the moai row out")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def _row(obj: str, nutation: float, amplitude: float, loss: float, steps: int) -> dict:
+    from cli.commands.simulate import simulate
+
+    ns = argparse.Namespace(setting="single-arm-caging", object=obj, nutation=nutation,
+                            amplitude=amplitude, steps=steps, loss=loss, heading=None,
+                            waypoint=None, circle=None, noise=False, latency_ms=0.0,
+                            tilt_mode="model", tilt_time=0.3, friction=0.5, seed=0, plots=None)
+    _, res = simulate(ns, show_progress=False)
+    s = res.summary
+    return {"object": obj, "nutation_deg": nutation, "loss": loss, "steps": s["steps"],
+            "sim_forward_per_step_cm": 100 * s["forward_per_step_m"],
+            "sim_amplitude_deg": s["amplitude_deg_mean"],
+            "sim_amplitude_std_deg": s["amplitude_deg_std"],
+            "sim_net_forward_m": s["net_forward_m"], "fell": s["fell"]}
+
+
+def run(args) -> int:
+    if args.steps < 2:
+        raise CliError(f"--steps must be >= 2, got {args.steps}")
+    rows = []
+    cases = [("large-steel", 20.0), ("large-steel", 25.0), ("large-steel", 30.0),
+             ("medium-steel", 20.0), ("medium-steel", 25.0), ("medium-steel", 30.0),
+             ("small-steel", 20.0), ("small-steel", 25.0), ("small-steel", 30.0)]
+    with progress(True) as bar:
+        task = bar.add_task("Fig. 9(c) rows", total=len(cases) + (0 if args.no_moai else 1))
+        for obj, nut in cases:
+            r = _row(obj, nut, args.amplitude, args.loss, args.steps)
+            paper = PAPER.get((obj, nut))
+            r["paper_forward_per_step_cm"] = paper[0] if paper else None
+            r["paper_amplitude_deg"] = paper[1] if paper else None
+            r["paper_amplitude_std_deg"] = paper[2] if paper else None
+            rows.append(r)
+            bar.advance(task)
+        if not args.no_moai:
+            name, nut, amp, loss, pred = MOAI
+            r = _row(name, nut, amp, loss, args.steps)
+            r["paper_forward_per_step_cm"] = None
+            r["paper_predicted_forward_per_step_cm"] = pred
+            rows.append(r)
+            bar.advance(task)
+    if args.json:
+        emit({"rows": rows}, True)
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="Fig. 9(c): net forward distance per step, simulation vs paper")
+    for col in ("object", "theta", "sim cm/step", "paper cm/step", "sim ampl", "paper ampl",
+                "fell"):
+        t.add_column(col)
+    for r in rows:
+        pp = r.get("paper_forward_per_step_cm") or r.get("paper_predicted_forward_per_step_cm")
+        pa = r.get("paper_amplitude_deg")
+        t.add_row(r["object"], f"{r['nutation_deg']:.0f}", f"{r['sim_forward_per_step_cm']:.2f}",
+                  "-" if pp is None else f"{pp:.2f}",
+                  f"{r['sim_amplitude_deg']:.1f}±{r['sim_amplitude_std_deg']:.1f}",
+                  "-" if pa is None else f"{pa:.1f}±{r['paper_amplitude_std_deg']:.1f}",
+                  str(r["fell"]))
+    Console().print(t)
+    return 0
