@@ -165,12 +165,15 @@ class Px4Robot(Robot):
         ):
             self._tasks.append(asyncio.create_task(self._pump(name, gen)))
         self._tasks.append(asyncio.create_task(self._vision_loop()))
-        await self._wait(lambda: "health" in self._tel and "pv" in self._tel,
-                         self.health_timeout_s, "telemetry (health, local position)")
+        await self._wait(lambda: "health" in self._tel, self.health_timeout_s,
+                         "telemetry (health)")
         h = self._tel["health"]
         if not (h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok):
             raise RobotError(f"robot {self.robot_id}: sensors not healthy: {h}")
         await self.configure_params()
+        # with vision fusion configured, the local position appears once mocap flows
+        await self._wait(lambda: "pv" in self._tel, self.health_timeout_s,
+                         "a local position estimate (is the mocap pose being pushed?)")
         self._tasks.append(asyncio.create_task(self._setpoint_loop()))
 
     async def configure_params(self) -> dict[str, int | float]:

@@ -783,11 +783,15 @@ class Px4Emulator:
                                           w[2], [0, 0, 0, 0])
 
     def _send_local(self, now: float) -> None:
+        if not self._position_valid(now):
+            return  # like PX4: no local position message without a valid estimate
         p = world_to_ned(self.model.position)
         v = world_to_ned(self.model.velocity)
         self.mav.local_position_ned_send(self._boot_ms(now), p[0], p[1], p[2], v[0], v[1], v[2])
 
     def _send_global(self, now: float) -> None:
+        if not (self.gps and self._position_valid(now)):
+            return  # no global position indoors
         lat, lon, alt = self._geo(self.model.position)
         rel = self.model.position[2] - self.home_local[2]
         v = world_to_ned(self.model.velocity) * 100
