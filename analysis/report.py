@@ -94,6 +94,22 @@ def _walk_window(log: RunLog) -> tuple[float, float]:
     return min(walking), max(walking)
 
 
+def _forward(walk: list[dict], guidance: dict | None) -> float:
+    """Forward displacement of C along the desired heading, step by step (as the closed-loop
+    simulation's summary computes it from the same step records)."""
+    fwd = 0.0
+    for a, b in zip(walk[:-1], walk[1:], strict=False):
+        if guidance and guidance.get("mode") == "heading":
+            hd = float(guidance["heading"])
+        else:
+            h, he = a.get("heading"), a.get("heading_error")
+            hd = (h + he) if isinstance(h, (int, float)) and isinstance(he, (int, float)) \
+                and math.isfinite(h + he) else math.pi / 2  # heading_of(psi = 0)
+        d = np.asarray(b["c"][:2], float) - np.asarray(a["c"][:2], float)
+        fwd += float(d @ np.array([math.cos(hd), math.sin(hd)]))
+    return fwd
+
+
 def _latency(log: RunLog) -> np.ndarray:
     """Measurement -> setpoint arrival at the robot (s), one value per executed setpoint."""
     out = []
@@ -129,19 +145,23 @@ def analyse(path: str | Path) -> dict[str, Any]:
     log = RunLog(path)
     src, t, q, G, D, e_osc = log.motion()
     t0, t1 = _walk_window(log)
-    ends = [ev for ev in log.events if ev.get("kind") == "end"]
-    steps = len(ends)
-    if len(t):
-        psi0 = float(q[0, 2])
-        heading = psi0 + math.pi / 2  # the lean direction x_g at the start (heading_from_psi)
-        direction = np.array([math.cos(heading), math.sin(heading)])
-        net = float((D[-1, :2] - D[0, :2]) @ direction)
-        path_len = float(np.sum(np.linalg.norm(np.diff(G[:, :2], axis=0), axis=1)))
-    else:
-        net, path_len = 0.0, 0.0
-    ext = np.array([abs(ev["data"]["extreme"]) for ev in ends
-                    if isinstance(ev.get("data"), dict) and "extreme" in ev["data"]
-                    and ev.get("phase") == "WALK"])
+    records = [ev["data"] for ev in log.events
+               if ev.get("kind") == "step" and isinstance(ev.get("data"), dict)]
+    walk_steps = [r for r in records if r.get("phase") == "WALK"]
+    steps = len(walk_steps)
+    guidance = None
+    for st in log.status:
+        g = st.get("data", {}).get("guidance")
+        if g:
+            guidance = g
+    net = _forward(walk_steps, guidance)
+    path_len = (float(np.sum(np.linalg.norm(np.diff(G[:, :2], axis=0), axis=1)))
+                if len(t) > 1 else 0.0)
+    net_d = 0.0
+    if len(t):  # the object's own displacement, start to end, along the first heading
+        h0 = float(q[0, 2]) + math.pi / 2
+        net_d = float((D[-1, :2] - D[0, :2]) @ np.array([math.cos(h0), math.sin(h0)]))
+    ext = np.array([abs(r["extreme"]) for r in walk_steps if r.get("extreme") is not None])
     if len(ext) == 0 and len(t):
         ext = _amplitudes(t, q[:, 4], t0, t1)
     lat = _latency(log)
@@ -180,7 +200,7 @@ def analyse(path: str | Path) -> dict[str, Any]:
     report = {
         "steps": steps,
         "net_forward_m": net,
-        "forward_per_step_m": net / steps if steps else 0.0,
+        "forward_per_step_m": net / (steps - 1) if steps > 1 else 0.0,
         "amplitude_deg_mean": float(np.degrees(ext.mean())) if len(ext) else 0.0,
         "amplitude_deg_std": float(np.degrees(ext.std())) if len(ext) else 0.0,
         "latency_ms_p50": float(np.percentile(lat, 50) * 1e3) if len(lat) else None,
@@ -192,6 +212,8 @@ def analyse(path: str | Path) -> dict[str, Any]:
         "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
         "walk_steps": int(last_status.get("walk_steps", 0) or 0) if last_status else 0,
         "g_path_m": path_len,
+        "object_displacement_m": net_d,
+        "all_steps": len(records),
         "energy_osc_mean_j": float(e_osc[walk].mean()) if walk.any() else 0.0,
         "energy_desired_j": last_status.get("energy_desired") if last_status else None,
         "phases": phases,
@@ -276,7 +298,7 @@ def plots(path: str | Path, out_dir: str | Path) -> list[str]:
     axs[2].set_ylabel("E_osc (J)")
     axs[2].set_xlabel("t (s)")
     for ev in log.events:
-        if ev.get("kind") == "end":
+        if ev.get("kind") == "step":
             axs[0].axvline(ev["t_meas"] - t[0], color="0.8", lw=0.5)
     f = out_dir / "fig9b_spin_nutation.png"
     fig.savefig(f, dpi=120, bbox_inches="tight")

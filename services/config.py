@@ -51,14 +51,17 @@ class RouterParams(_S):
 
 
 class SimParams(_S):
-    """The SITL world. world: dae (the 3D DAE at rate_hz in real time)."""
+    """The SITL world. world: dae (the 3D DAE at rate_hz in real time). Rolling resistance:
+    c_spin (N m s), or c_spin < 0 to calibrate it so a free step loses `loss` of the
+    oscillation energy (as sim/closedloop does)."""
 
     world: str = "dae"
     rate_hz: float = 1000.0
     truth_hz: float = 200.0
     imu_hz: float = 200.0
     mocap_hz: float = 100.0
-    c_spin: float = 0.0
+    c_spin: float = -1.0
+    loss: float = 0.04
     seed: int = 0
     robot_stale_s: float = 0.1
     fall_nutation_deg: float = 80.0

@@ -77,6 +77,7 @@ class RobotStateMsg(Msg):
     robot_id: Id
     position: Vec3
     velocity: Vec3
+    acceleration: Vec3 = msgspec.field(default_factory=lambda: [0.0] * 3)
     mode: str = ""
     ok: bool = True
     holding: bool = False

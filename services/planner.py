@@ -13,6 +13,7 @@ never moves C back to where the run started.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any
@@ -58,6 +59,7 @@ class PlannerService(ServiceBase):
         self.team = None
         self.seq = 0
         self.n_events = 0
+        self.n_steps = 0
         self.t_state = -math.inf
         self.last_state: ObjectState | None = None
         self.t_status = 0.0
@@ -132,6 +134,16 @@ class PlannerService(ServiceBase):
                 t_pub=time.monotonic(), seq=self.seq, phase=phase))
 
     def _publish_events(self, t: float) -> None:
+        """New detector events (kind end/middle) and new step records (kind step: what the
+        gait did at an end of step, with C there; the report counts these as in simulate)."""
+        records = getattr(self.gait, "steps", [])
+        while self.n_steps < len(records):
+            r = records[self.n_steps]
+            self.n_steps += 1
+            data = _jsonable(dataclasses.asdict(r) if dataclasses.is_dataclass(r) else dict(r))
+            self.bus.put(Keys.GAIT_EVENT, GaitEventMsg(
+                t_meas=float(data.get("t", t)), kind="step", step=int(data.get("step", 0)),
+                phase=str(data.get("phase", "")), data=data))
         events = self.gait.events
         while self.n_events < len(events):
             e = events[self.n_events]
@@ -151,7 +163,7 @@ class PlannerService(ServiceBase):
                 answer = _jsonable(self.gait.command(cmd, now, **args))
         except (ValueError, TypeError) as e:
             answer = {"ok": False, "error": str(e)}
-        self.log.info("command %s -> %s", cmd, answer)
+        (self.log.debug if cmd == "status" else self.log.info)("command %s -> %s", cmd, answer)
         try:
             reply_json(query, answer)
         except Exception as e:  # noqa: BLE001 - the caller may have gone

@@ -110,7 +110,9 @@ class RobotService(ServiceBase):
         sp = self.last_sp
         self.bus.put(Keys.robot_state(self.robot_id), RobotStateMsg(
             t_meas=st.t, robot_id=self.robot_id, position=[float(v) for v in st.position],
-            velocity=[float(v) for v in st.velocity], mode=st.mode, ok=st.ok,
+            velocity=[float(v) for v in st.velocity],
+            acceleration=[float(v) for v in st.extras.get("acceleration", (0.0, 0.0, 0.0))],
+            mode=st.mode, ok=st.ok,
             holding=self.watchdog in ("hold", "finished"),
             sp_seq=sp.seq if sp else -1, sp_t_meas=sp.t_meas if sp else 0.0,
             sp_t_recv=self.last_sp_recv, rejected=self.rejected,

@@ -55,19 +55,34 @@ class SimService(ServiceBase):
             hint = self.world.truth()["C"] if self.world is not None else None
             return np.asarray(c_from_robots(tm, positions, c_hint=hint)[0], float)
 
+        c_spin = self.p.c_spin
+        if c_spin < 0:  # from the energy lost per free step, as sim/closedloop calibrates it
+            from sim.closedloop import calibrate_c_spin
+
+            g = self.dep.gait_config()
+            c_spin = calibrate_c_spin(obj, float(g.nutation), float(g.amplitude), self.p.loss)
+            self.log.info("rolling resistance c_spin = %.4g N m s (loss %.3f per free step)",
+                          c_spin, self.p.loss)
         self.world = World(obj, q_start(self.dep), c_of, dt=1.0 / self.p.rate_hz,
-                           c_spin=self.p.c_spin, t0=time.monotonic(),
+                           c_spin=c_spin, t0=time.monotonic(),
                            fall_nutation=math.radians(self.p.fall_nutation_deg))
         for rid in order:
             self.bus.subscribe(Keys.robot_state(rid), self.enqueue)
 
     def handle(self, key: str, msg: RobotStateMsg) -> None:
         self.robot_pos[msg.robot_id] = (msg.t_meas, np.array(msg.position),
-                                        np.array(msg.velocity))
+                                        np.array(msg.velocity), np.array(msg.acceleration))
         if all(r in self.robot_pos for r in self.robot_ids):
             t = min(self.robot_pos[r][0] for r in self.robot_ids)
-            self.world.set_robots(t, [self.robot_pos[r][1] for r in self.robot_ids],
-                                  [self.robot_pos[r][2] for r in self.robot_ids])
+            # each robot brought to the common time t along its own motion
+            pos, vel, acc = [], [], []
+            for r in self.robot_ids:
+                tr, p, v, a = self.robot_pos[r]
+                s = t - tr
+                pos.append(p + v * s + 0.5 * a * s * s)
+                vel.append(v + a * s)
+                acc.append(a)
+            self.world.set_robots(t, pos, vel, acc)
 
     def tick(self, now: float) -> None:
         w = self.world

@@ -2,9 +2,10 @@
 
 `World` knows no bus and no clock: the world service gives it the robots' measured positions
 and velocities with their times (`set_robots`) and asks it to advance to a time (`advance`).
-Between robot updates C is extrapolated with the robots' velocity (at most `max_extrapolation`
-seconds, then held); the DAE's C reference is (x_C, y_C, v_x, v_y, 0, 0) (the horizontal motion
-of C is the input of the paper's model, its height follows the object). Steps of `dt` (1 ms)
+Between robot updates C is extrapolated with the robots' velocity and acceleration (at most
+`max_extrapolation` seconds, then held); the DAE's C reference is (x_C, y_C, v_x, v_y, a_x, a_y)
+(the horizontal motion of C is the input of the paper's model, its height follows the object;
+its acceleration is what pumps energy into the rocking). Steps of `dt` (1 ms)
 with `dynamics.dae.rk4_run`. When the nutation passes `fall_nutation` the object has fallen:
 the world freezes and says so.
 """
@@ -44,6 +45,7 @@ class World:
         c = points(obj, self.y[:5])["C"]
         self.c_obs = c.copy()
         self.v_obs = np.zeros(3)
+        self.a_obs = np.zeros(3)
         self.t_obs = t0
         self.lam = np.zeros(4)
         self.fell = False
@@ -51,25 +53,39 @@ class World:
         self.c_robots = c.copy()
 
     def set_robots(self, t: float, positions: Sequence[np.ndarray],
-                   velocities: Sequence[np.ndarray]) -> None:
-        """The robots' measured attachment points at time t: C and its velocity from them."""
+                   velocities: Sequence[np.ndarray],
+                   accelerations: Sequence[np.ndarray] | None = None) -> None:
+        """The robots' measured attachment points at time t: C, its velocity and acceleration
+        from them (central differences of c_from_robots along the robots' motion)."""
         pos = [np.asarray(p, float) for p in positions]
-        c = np.asarray(self.c_from_robots(pos), float)
+        vel = [np.asarray(v, float) for v in velocities]
+        acc = [np.zeros(3) for _ in pos] if accelerations is None else [
+            np.asarray(a, float) for a in accelerations]
         eps = 1e-3
-        c_ahead = np.asarray(self.c_from_robots(
-            [p + eps * np.asarray(v, float) for p, v in zip(pos, velocities, strict=True)]), float)
+
+        def c_at(s: float) -> np.ndarray:
+            return np.asarray(self.c_from_robots(
+                [p + s * v + 0.5 * s * s * a for p, v, a in zip(pos, vel, acc, strict=True)]),
+                float)
+
+        c, cp, cm = c_at(0.0), c_at(eps), c_at(-eps)
         self.c_obs = c
         self.c_robots = c
-        self.v_obs = (c_ahead - c) / eps
+        self.v_obs = (cp - cm) / (2 * eps)
+        self.a_obs = (cp - 2 * c + cm) / (eps * eps)
         self.t_obs = t
 
     def _ref(self, t: float) -> np.ndarray:
         age = t - self.t_obs
+        a = self.a_obs
         if age > self.max_extrapolation:  # robots silent: C stays where it was last seen
-            c = self.c_obs + self.v_obs * self.max_extrapolation
+            s = self.max_extrapolation
+            c = self.c_obs + self.v_obs * s + 0.5 * a * s * s
             return np.array([c[0], c[1], 0.0, 0.0, 0.0, 0.0])
-        c = self.c_obs + self.v_obs * max(age, 0.0)
-        return np.array([c[0], c[1], self.v_obs[0], self.v_obs[1], 0.0, 0.0])
+        s = max(age, 0.0)
+        c = self.c_obs + self.v_obs * s + 0.5 * a * s * s
+        v = self.v_obs + a * s
+        return np.array([c[0], c[1], v[0], v[1], a[0], a[1]])
 
     def advance(self, t_to: float, max_steps: int = 200) -> int:
         """Step the DAE up to t_to (at most max_steps steps; returns the number taken)."""

@@ -67,8 +67,9 @@ class SimRobot(Robot):
                 else:  # the lag on a ramp: steady error -v_sp tau
                     lag = self.v_sp * self.tau
                     p_new = cmd1 - lag + (self.p - cmd0 + lag) * decay
-                self.v = (p_new - self.p) / h
                 self.p = p_new
+                # the instantaneous velocity of the lag at the end of the step
+                self.v = (cmd1 - p_new) / self.tau + (self.v_sp if self.feedforward else 0.0)
             self.t = t_next
             while self.pending and self.pending[0][0] <= self.t:
                 t_apply, p, v = self.pending.popleft()
@@ -119,8 +120,10 @@ class SimRobot(Robot):
 
     async def state(self) -> RobotState:
         self._advance(time.monotonic())
+        # acceleration of the lag, both forms: (v_sp - v) / tau
+        acc = (self.v_sp - self.v) / self.tau
         return RobotState(t=self.t, position=self.p.copy(), velocity=self.v.copy(),
-                          mode=self.mode, ok=True)
+                          mode=self.mode, ok=True, extras={"acceleration": acc})
 
     async def close(self) -> None:
         self._advance(time.monotonic())
