@@ -24,7 +24,8 @@ class Run:
     """An emulator process and a bridge thread reading from it."""
 
     def __init__(self, args: list[str], record: Path | None = None,
-                 bridge: ImuBridge | None = None, **bridge_kw) -> None:
+                 bridge: ImuBridge | None = None, time_base: str = "node",
+                 **bridge_kw) -> None:
         cmd = [sys.executable, "-m", "sim.imu_node_emulator", *args]
         if record is not None:
             cmd += ["--record", str(record)]
@@ -36,7 +37,7 @@ class Run:
         iface, channel = opts.pop("interface"), opts.pop("channel")
         self.samples: list[ImuSample] = []
         if bridge is None:
-            cfg = BridgeConfig(interface=iface, channel=channel, options=opts, time_base="node",
+            cfg = BridgeConfig(interface=iface, channel=channel, options=opts, time_base=time_base,
                                **bridge_kw)
             bridge = ImuBridge(cfg, self.samples.append)
             self.stop = threading.Event()
