@@ -621,7 +621,7 @@ class URControllerEmulator:
                     target = K.ik_nearest(self.model, K.pose_to_matrix(target), arm.q, arm.tcp)
                 why = K.joint_limit_violation(self.model, target)
                 if why:
-                    self.protective_stop(f"moveJ target: {why}")
+                    self.protective_stop(f"joint position limit: moveJ target {why}")
                     return False
                 arm.movej(t, target, v, a)
                 return False
