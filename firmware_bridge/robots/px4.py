@@ -87,6 +87,7 @@ class Px4Robot(Robot):
             raise RobotError(f"vision_rate_hz must be 30..50, got {self.vision_rate_hz}")
         self.hold_after_s = float(c.get("hold_after_s", 0.3))
         self.land_after_s = float(c.get("land_after_s", 3.0))
+        self.hold_brake_s = float(c.get("hold_brake_s", 0.3))
         if not 0 < self.hold_after_s < self.land_after_s:
             raise RobotError("need 0 < hold_after_s < land_after_s")
         self.takeoff_altitude_m = float(c.get("takeoff_altitude_m", 1.5))
@@ -424,7 +425,8 @@ class Px4Robot(Robot):
                 self.counters["send_errors"] += 1
 
     def _enter_hold(self) -> None:
-        p, _ = self._vehicle_world()
+        p, v = self._vehicle_world()
+        p = p + v * self.hold_brake_s  # where a braking vehicle comes to rest
         self._hold_pos = p
         self._vehicle_sp = (p, np.zeros(3), np.zeros(3))
         self.watchdog = HOLD

@@ -1,0 +1,252 @@
+"""The `px4` robot type (firmware_bridge/robots/px4.py) with the real MAVSDK against the PX4
+emulator: the whole flight, the setpoint and vision streams, limits enforced before MAVSDK, the
+staleness watchdog (hold, then land), two vehicles from one process, thrust under load."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from firmware_bridge.robot import RobotError, Setpoint, SetpointRejected, create_robot, robot_types
+from sim.px4_emulator import Px4Emulator
+
+pytestmark = pytest.mark.timeout(120)
+
+FENCE = {"fence_min": [-4.0, -4.0, 0.0], "fence_max": [4.0, 4.0, 3.0], "max_speed": 1.5}
+
+
+def indoor(make_emulator, **kw: Any) -> Px4Emulator:
+    """An indoor vehicle: no GPS, the position estimate comes from vision only."""
+    return make_emulator(gps=False, **kw)
+
+
+def robot_for(emu: Px4Emulator, rid: str = "q1", **cfg: Any) -> Any:
+    conf = {"connection": f"udpin://127.0.0.1:{emu.client[1]}", "takeoff_altitude_m": 1.2,
+            **FENCE, **cfg}
+    return create_robot("px4", rid, conf)
+
+
+async def sine_track(robot: Any, c0: np.ndarray, seconds: float, amp: float = 0.2,
+                     w: float = 2.0) -> float:
+    """Send a rocking-like sinusoid of the attachment point at 50 Hz; rms tracking error."""
+    errs = []
+    t0 = time.monotonic()
+    while (t := time.monotonic() - t0) < seconds:
+        p = c0 + np.array([amp * math.sin(w * t), 0.0, 0.0])
+        v = np.array([amp * w * math.cos(w * t), 0.0, 0.0])
+        a = np.array([-amp * w * w * math.sin(w * t), 0.0, 0.0])
+        await robot.send(Setpoint(position=p, velocity=v, acceleration=a,
+                                  deadline=time.monotonic() + 0.2))
+        st = await robot.state()
+        if t > 1.5:
+            # compare with the target at the time the measurement was taken
+            tm = st.t - t0
+            errs.append(np.linalg.norm(st.position - (c0 + [amp * math.sin(w * tm), 0, 0])))
+        await asyncio.sleep(0.02)
+    return float(np.sqrt(np.mean(np.square(errs))))
+
+
+def test_registered_and_config_errors() -> None:
+    assert "px4" in robot_types()
+    with pytest.raises(RobotError, match="connection"):
+        create_robot("px4", "q", {})
+    with pytest.raises(RobotError, match="setpoint_rate_hz"):
+        create_robot("px4", "q", {"connection": "udpin://127.0.0.1:1", "setpoint_rate_hz": 10})
+    with pytest.raises(RobotError, match="attachment_offset"):
+        create_robot("px4", "q", {"connection": "udpin://127.0.0.1:1",
+                                  "attachment_offset": [0, 0]})
+
+
+def test_no_vehicle_is_a_clear_error() -> None:
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    robot = create_robot("px4", "q", {"connection": f"udpin://127.0.0.1:{port}",
+                                      "connect_timeout_s": 1.0})
+
+    async def main() -> None:
+        try:
+            with pytest.raises(RobotError, match="no PX4 autopilot"):
+                await robot.connect()
+        finally:
+            await robot.close()
+
+    asyncio.run(asyncio.wait_for(main(), 10))
+
+
+def test_full_flight_with_the_px4_backend(make_emulator, mocap) -> None:
+    emu = indoor(make_emulator, position=(0.5, 0.5, 0.0))
+    offset = np.array([0.0, 0.0, -0.3])  # caging: C 0.3 m below the vehicle
+    robot = robot_for(emu, attachment_offset=offset.tolist())
+
+    async def main() -> None:
+        feed = asyncio.create_task(mocap(emu, robot.push_mocap))
+        try:
+            await robot.connect()
+            # parameters set on the vehicle and read back through MAVSDK
+            assert robot.params_read_back == {"EKF2_EV_CTRL": 11, "EKF2_HGT_REF": 3,
+                                              "COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 4}
+            for k, v in robot.params_read_back.items():
+                assert emu.params[k] == pytest.approx(v)
+            c0 = np.array([1.0, 0.5, 1.0])
+            await robot.prepare(Setpoint(position=c0))
+            snap = emu.snapshot()
+            assert snap["mode"] == "OFFBOARD" and snap["armed"]
+            assert np.linalg.norm(snap["position"] + offset - c0) < 0.1
+            # vision forwarded at 30-50 Hz, in the right frame (error = mocap latency only)
+            assert 30 <= emu.vision_rate() <= 50
+            assert emu.vision_error_max_m < 0.1 and emu.vision_yaw_error_max < 0.02
+            n0, t0 = emu.counters["setpoints"], time.monotonic()
+            rms = await sine_track(robot, c0, 5.0)
+            rate = (emu.counters["setpoints"] - n0) / (time.monotonic() - t0)
+            assert rate >= 30, f"setpoint stream {rate:.1f} Hz"
+            assert rms < 0.06, f"tracking error {rms:.3f} m rms"
+            st = await robot.state()
+            x = st.extras
+            assert st.ok and st.mode == "OFFBOARD" and x["armed"] and x["in_air"] and x["link"]
+            assert x["thrust_pct"] == pytest.approx(20.0, abs=2.0)
+            assert 90 < x["battery_pct"] <= 100 and x["battery_v"] > 14
+            assert np.allclose(st.position - x["vehicle_position"], offset)
+            # attitude in the world frame: nearly level, facing the initial heading (yaw 0)
+            qw = np.array(x["attitude_q"])
+            assert abs(qw[0]) > 0.98
+            # bad setpoints raise before anything reaches MAVSDK; the vehicle keeps the last
+            # good one
+            good = emu.setpoint
+            bad = [Setpoint(position=np.array([1.0, math.nan, 1.0])),
+                   Setpoint(position=c0, velocity=np.array([0.0, 0.0, math.inf])),
+                   Setpoint(position=np.array([9.0, 0.5, 1.0])),  # outside the fence
+                   Setpoint(position=c0, velocity=np.array([3.0, 0.0, 0.0])),  # too fast
+                   Setpoint(position=c0, deadline=time.monotonic() - 1.0)]  # expired
+            sent0 = robot.counters["setpoints_sent"]
+            for sp in bad:
+                with pytest.raises(SetpointRejected):
+                    await robot.send(sp)
+            await asyncio.sleep(0.1)
+            assert robot.counters["setpoints_rejected"] == 4
+            assert robot.counters["setpoints_expired"] == 1
+            assert robot.counters["setpoints_sent"] > sent0  # the stream went on
+            last = emu.setpoint
+            assert last is not None and np.all(np.isfinite(last.position))
+            assert np.linalg.norm(last.position + offset - good.position - offset) < 0.3
+            assert emu.counters["setpoints_rejected"] == 0  # nothing bad was ever on the wire
+            await robot.finish()
+            snap = emu.snapshot()
+            assert not snap["armed"] and snap["landed"]
+            assert snap["position"][2] == pytest.approx(0.0, abs=1e-6)
+        finally:
+            feed.cancel()
+            await robot.close()
+
+    asyncio.run(asyncio.wait_for(main(), 100))
+
+
+def test_watchdog_holds_then_lands_a_vehicle_whose_planner_stopped(make_emulator, mocap) -> None:
+    emu = indoor(make_emulator)
+    robot = robot_for(emu)
+
+    async def main() -> None:
+        feed = asyncio.create_task(mocap(emu, robot.push_mocap))
+        try:
+            await robot.connect()
+            c0 = np.array([0.3, 0.0, 1.2])
+            await robot.prepare(Setpoint(position=c0))
+            # the planner streams a slow drift in +x ... and dies
+            t0 = time.monotonic()
+            while (t := time.monotonic() - t0) < 1.5:
+                await robot.send(Setpoint(position=c0 + [0.4 * t, 0, 0],
+                                          velocity=np.array([0.4, 0.0, 0.0])))
+                await asyncio.sleep(0.02)
+            t_dead = time.monotonic()
+            x_dead = emu.snapshot()["position"][0]
+            while robot.watchdog == "track":
+                await asyncio.sleep(0.01)
+            t_hold = time.monotonic() - t_dead
+            assert robot.watchdog == "hold" and 0.25 < t_hold < 0.5
+            xs = []
+            while time.monotonic() - t_dead < 2.6:
+                xs.append(emu.snapshot()["position"][0])
+                await asyncio.sleep(0.05)
+            snap = emu.snapshot()
+            # held near where the silence began: it brakes instead of following the last
+            # velocity (0.4 m/s for 2.6 s would be 1.04 m)
+            assert snap["mode"] == "OFFBOARD" and np.linalg.norm(snap["velocity"]) < 0.15
+            assert max(xs) - x_dead < 0.5 and abs(snap["position"][0] - x_dead) < 0.5
+            assert max(xs) - xs[-1] > -0.01  # at rest or coming back, not moving away
+            assert not (await robot.state()).extras["watchdog"] == "track"
+            # MAVSDK kept re-sending: PX4's own offboard-loss failsafe never saw a gap
+            assert emu.counters["failsafes"] == 0
+            while robot.watchdog != "land":
+                await asyncio.sleep(0.01)
+            t_land = time.monotonic() - t_dead
+            assert 2.9 < t_land < 3.4
+            await asyncio.sleep(0.3)
+            assert emu.snapshot()["mode"] == "AUTO.LAND"
+            st = await robot.state()
+            assert not st.ok and st.extras["watchdog"] == "land"
+            with pytest.raises(RobotError, match="landing"):
+                await robot.send(Setpoint(position=c0))
+            # it lands and PX4 disarms it by itself
+            t_end = time.monotonic() + 10
+            while emu.snapshot()["armed"] and time.monotonic() < t_end:
+                await asyncio.sleep(0.1)
+            snap = emu.snapshot()
+            assert not snap["armed"] and snap["position"][2] == pytest.approx(0.0, abs=1e-6)
+            assert robot.counters["watchdog_holds"] == 1 and robot.counters["watchdog_lands"] == 1
+            await robot.finish()  # nothing left to do, and no error
+        finally:
+            feed.cancel()
+            await robot.close()
+
+    asyncio.run(asyncio.wait_for(main(), 100))
+
+
+def test_two_vehicles_one_process_and_thrust_under_cable_load(make_emulator, mocap) -> None:
+    e1 = indoor(make_emulator, sysid=1, position=(-1.0, 0.0, 0.0))
+    e2 = indoor(make_emulator, sysid=2, position=(1.0, 0.0, 0.0))
+    r1, r2 = robot_for(e1, "q1"), robot_for(e2, "q2")
+
+    async def main() -> None:
+        feeds = [asyncio.create_task(mocap(e, r.push_mocap)) for e, r in ((e1, r1), (e2, r2))]
+        try:
+            await asyncio.gather(r1.connect(), r2.connect())
+            await asyncio.gather(r1.prepare(Setpoint(position=np.array([-0.8, 0.0, 1.5]))),
+                                 r2.prepare(Setpoint(position=np.array([0.8, 0.0, 1.5]))))
+            # the object hangs on the second vehicle's cable: 4.4 N down and a little inward
+            f = np.array([-0.5, 0.0, -4.4])
+            e2.set_external_force(f)
+            t0 = time.monotonic()
+            thrusts: dict[str, list[float]] = {"q1": [], "q2": []}
+            while time.monotonic() - t0 < 8.0:
+                for r, c in ((r1, [-0.8, 0.0, 1.5]), (r2, [0.8, 0.0, 1.5])):
+                    await r.send(Setpoint(position=np.array(c)))
+                    st = await r.state()
+                    if time.monotonic() - t0 > 5.0:
+                        thrusts[r.robot_id].append(st.extras["thrust_pct"])
+                await asyncio.sleep(0.02)
+            t1, t2 = np.mean(thrusts["q1"]), np.mean(thrusts["q2"])
+            assert t1 == pytest.approx(20.0, abs=1.0)
+            expected = 100 * np.linalg.norm(np.array([0, 0, 1.5 * 9.80665]) - f) / (
+                5 * 1.5 * 9.80665)
+            assert t2 == pytest.approx(expected, abs=1.0) and 25 < t2 < 28
+            # both still where they were told to be, despite the load
+            p1, p2 = e1.snapshot()["position"], e2.snapshot()["position"]
+            assert np.linalg.norm(p1 - [-0.8, 0, 1.5]) < 0.05
+            assert np.linalg.norm(p2 - [0.8, 0, 1.5]) < 0.1
+            e2.set_external_force([0.0, 0.0, 0.0])
+            await asyncio.gather(r1.finish(), r2.finish())
+            assert not e1.snapshot()["armed"] and not e2.snapshot()["armed"]
+        finally:
+            for t in feeds:
+                t.cancel()
+            await asyncio.gather(r1.close(), r2.close())
+
+    asyncio.run(asyncio.wait_for(main(), 110))
