@@ -277,7 +277,8 @@ class Emulator:
             self.stats["samples"] += 1
             if self.record is not None:
                 self.record.write(json.dumps({"epoch": self.node.epoch, "t": float(s.t),
-                                              "t_sent": t, **asdict(raw)}) + "\n")
+                                              "t_sent": t, "mono": time.monotonic(),
+                                              **asdict(raw)}) + "\n")
             if not silent:
                 self._inject(frames)
 

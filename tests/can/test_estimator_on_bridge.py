@@ -60,4 +60,4 @@ def test_estimator_converges_on_bridge_output_with_faults(tmp_path: Path) -> Non
           f"{len(run.samples)} of {len(sent)} samples decoded")
     assert len(e_th) > 50
     # nutation and spin tracked to a small fraction of the rocking amplitude
-    assert rms_th < 2.0 and rms_phi < 0.15 * amp, (rms_th, rms_phi, amp, est.counters)
+    assert rms_th < 0.5 and rms_phi < 0.15 * amp, (rms_th, rms_phi, amp, est.counters)
