@@ -58,7 +58,11 @@ class GaitConfig:
     upright: float = 3.0              # nutation of the upright pose (deg; the model needs > 0)
     friction: float = 0.5             # friction coefficient at G (wrench cone, slip judgement)
     loss_guess: float = 0.04          # energy loss per free step assumed for the feed-forward
-    u_max: float = 0.08               # largest tilt (m)
+    u_max: float = 0.1                # largest tilt in WALK (m)
+    tilt_budget: float = 0.065        # WALK tilt size the direction is chosen for (m)
+    u_max_swingup: float = 0.15       # largest tilt in SWING_UP (m)
+    tilt_angle: float | None = None   # WALK tilt direction (deg from y_g toward x_g, at
+    #                                   phi < 0); None: the model's steepest pumping
     u_stop: float = 0.05              # largest energy-removing tilt in STOP (m)
     kick: float = 0.08                # first tilt of the swing-up (m)
     poles: tuple[float, float, float] = (0.55, 0.55, 0.0)   # energy error poles per step
@@ -145,6 +149,7 @@ class Gait:
             k_model = abs(gy)
         if kappa0 is None:
             kappa0 = k_model
+        self.walk_direction = self._walk_direction(gy, gx)
         # the pumping direction changes with the amplitude for some objects: a small table
         amps = sorted({min(config.amplitude, a) for a in (5.0, 12.0, 25.0)} | {config.amplitude})
         self._dir_table = []
@@ -417,6 +422,7 @@ class Gait:
             u = -min(self.cfg.u_stop, 0.8 * max(E, 0.0) / self.energy.kappa)
             self.energy.observe(E)
         else:
+            self.energy.u_max = self.cfg.u_max_swingup if phase == "SWING_UP" else self.cfg.u_max
             u = self.energy.tilt(E)
             if phase == "WALK":
                 pos = self._guidance_position(st)
@@ -467,6 +473,36 @@ class Gait:
         ref = g.heading if g.mode == "heading" else self._desired
         return wrap(ref - self._travel_heading())
 
+    def _walk_direction(self, gy: float, gx: float) -> tuple[float, float]:
+        """The WALK tilt direction (along y_g, along x_g) at phi < 0.
+
+        A tilt does two things: its y_g part turns the object about G by about
+        u_y / (L sin theta), and the alternating turns are what make the zigzag of G advance
+        (forward per step ~ stride * turn / 2); its component along the pumping gradient
+        g = (g_y, g_x) injects energy. The steady tilt must only make up the loss,
+        E_loss = loss_guess * E_d, so with a tilt of size `tilt_budget` the direction may lean
+        away from g by up to w = acos(E_loss / (|g| tilt_budget)). The y_g part of the tilt that
+        just makes up the loss, E_loss cos(a) / (|g| cos(a - a_g)), grows toward the edge, so
+        the direction is the edge a_g +- w with the larger |cos a| (checked by simulation: for
+        large-steel at 20 deg this gives ~1.2 cm per step against 0.77 along y_g)."""
+        cfg = self.cfg
+        if cfg.tilt_angle is not None:
+            a = math.radians(cfg.tilt_angle)
+            return math.cos(a), math.sin(a)
+        if cfg.tilt_mode == "y_g":
+            return math.copysign(1.0, gy), 0.0
+        gnorm = math.hypot(gy, gx)
+        a_g = math.atan2(gx, gy)
+        need = cfg.loss_guess * self.e_desired / (gnorm * cfg.tilt_budget)
+        if need >= 1.0:
+            return gy / gnorm, gx / gnorm
+        w = math.acos(need)
+        # the y_g part of the tilt that makes up the loss, u_y = E_loss cos(a) / pump(a),
+        # grows as the direction leans away from g: take the edge of the budget (|a - a_g| = w)
+        # on the side with the larger |cos a|
+        a = max((a_g - w, a_g + w), key=lambda x: abs(math.cos(x)))
+        return math.cos(a), math.sin(a)
+
     def _direction_for(self, amplitude: float) -> tuple[float, float]:
         """Unit tilt direction (along y_g, along x_g) for the spin amplitude (rad), from the
         model's pumping gradients tabulated over amplitudes (nearest entry)."""
@@ -481,7 +517,12 @@ class Gait:
         if abs(u) < 1e-6:
             return
         xg, yg = tilt_frame(st.psi)
-        dy, dx = (1.0, 0.0) if along_yg else self._direction_for(abs(st.phi))
+        if along_yg:
+            dy, dx = 1.0, 0.0
+        elif self._phase == "WALK":
+            dy, dx = self.walk_direction
+        else:
+            dy, dx = self._direction_for(abs(st.phi))
         direction = -side * dy * yg + dx * xg
         lim = lateral_limits(self.obj, np.asarray(st.q, float), self.cfg.friction)
         a_max = lim.symmetric

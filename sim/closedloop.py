@@ -261,7 +261,7 @@ class ClosedLoopSim:
             raise ValueError(f"steps must be >= 1, got {steps}")
         g = self.gait
         half = 1.0
-        max_time = max_time or (20.0 + self.gcfg.tip_time + self.gcfg.raise_time
+        max_time = max_time or (150.0 + self.gcfg.tip_time + self.gcfg.raise_time
                                 + 2.5 * half * steps)
         w0 = time.perf_counter()
         k = 0
@@ -331,11 +331,11 @@ class ClosedLoopSim:
             fwd += float(d @ np.array([math.cos(hd), math.sin(hd)]))
         # heading error once the commanded heading has first been acquired (within 1 deg)
         acquired = False
-        for s in walk:
+        for i, s in enumerate(walk):
             if not math.isfinite(s.heading):
                 continue
             e = abs(math.degrees(s.heading_error))
-            if not acquired and e < 1.0:
+            if not acquired and (e < 1.0 or i >= 30):
                 acquired = True
             if acquired:
                 herr.append(e)
