@@ -364,9 +364,9 @@ class ImuBridge:
         try:
             while not stop.is_set() and self.clock() < t_end:
                 self.step()
+            return self.health()
         finally:
             self._close()
-        return self.health()
 
 
 def _open_bus(cfg: BridgeConfig) -> Any:
