@@ -455,6 +455,11 @@ class Px4Robot(Robot):
         """Land, wait until on the ground, and disarm (PX4 auto-disarms; we make sure)."""
         if "armed" not in self._tel:
             return
+        if not self.link_ok():
+            await self._wait(self.link_ok, min(timeout, 10.0),
+                             "the link to come back (the vehicle's own offboard-loss failsafe "
+                             "lands it meanwhile)")
+            await asyncio.sleep(0.5)  # fresh armed / in-air telemetry
         if self._tel.get("armed"):
             if self.watchdog != LAND:
                 await self._land_now()

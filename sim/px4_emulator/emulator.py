@@ -96,8 +96,11 @@ class _UdpWriter:
 
     def __init__(self, sock: socket.socket, addr: tuple[str, int]) -> None:
         self.sock, self.addr = sock, addr
+        self.up = True
 
     def write(self, buf: bytes) -> None:
+        if not self.up:
+            return  # radio link cut: nothing leaves the vehicle
         try:
             self.sock.sendto(buf, self.addr)
         except OSError:
@@ -141,8 +144,8 @@ class Px4Emulator:
         self._sock.bind(("127.0.0.1", bind_port))
         self._sock.setblocking(False)
         self.local_port = self._sock.getsockname()[1]
-        self.mav = mavlink.MAVLink(_UdpWriter(self._sock, self.client), srcSystem=sysid,
-                                   srcComponent=1)
+        self._writer = _UdpWriter(self._sock, self.client)
+        self.mav = mavlink.MAVLink(self._writer, srcSystem=sysid, srcComponent=1)
         self.mav.robust_parsing = True
         self._thread: threading.Thread | None = None
         self._running = False
@@ -205,6 +208,16 @@ class Px4Emulator:
             raise ValueError(f"external force must be a finite 3-vector, got {f_world!r}")
         with self._lock:
             self.model.f_ext = f.copy()
+
+    def set_link(self, up: bool) -> None:
+        """Cut (False) or restore (True) the radio link: while cut, nothing is sent or received,
+        so the vehicle sees the offboard stream stop and its own failsafe acts."""
+        with self._lock:
+            self._writer.up = bool(up)
+
+    @property
+    def link_up(self) -> bool:
+        return self._writer.up
 
     def set_prearm_failure(self, reason: str | None) -> None:
         """Make the arming checks fail with `reason` (None clears it), e.g. a sensor fault."""
@@ -298,6 +311,10 @@ class Px4Emulator:
                 data, _addr = self._sock.recvfrom(65535)
             except (BlockingIOError, OSError):
                 return
+            if not self._writer.up:
+                self.counters["rx_dropped_link_down"] = self.counters.get(
+                    "rx_dropped_link_down", 0) + 1
+                continue
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # noqa: BLE001 - a malformed datagram is dropped and counted

@@ -250,3 +250,50 @@ def test_two_vehicles_one_process_and_thrust_under_cable_load(make_emulator, moc
             await asyncio.gather(r1.close(), r2.close())
 
     asyncio.run(asyncio.wait_for(main(), 110))
+
+
+def test_link_lost_on_one_vehicle(make_emulator, mocap) -> None:
+    """Vehicle 1 loses its radio mid-flight: its backend reports the link down, PX4's own
+    offboard-loss failsafe holds and then lands it; vehicle 2 is told to hold and lands on
+    command. Both end on the ground, disarmed."""
+    e1 = indoor(make_emulator, sysid=1, position=(-1.0, 0.0, 0.0))
+    e2 = indoor(make_emulator, sysid=2, position=(1.0, 0.0, 0.0))
+    fast = {"px4_params": {"COM_FAIL_ACT_T": 1.0}}
+    r1, r2 = robot_for(e1, "q1", **fast), robot_for(e2, "q2", **fast)
+
+    async def main() -> None:
+        feeds = [asyncio.create_task(mocap(e, r.push_mocap)) for e, r in ((e1, r1), (e2, r2))]
+        try:
+            await asyncio.gather(r1.connect(), r2.connect())
+            c1, c2 = np.array([-0.8, 0.0, 1.2]), np.array([0.8, 0.0, 1.2])
+            await asyncio.gather(r1.prepare(Setpoint(position=c1)),
+                                 r2.prepare(Setpoint(position=c2)))
+            e1.set_link(False)
+            t_cut = time.monotonic()
+            while (await r1.state()).extras["link"]:
+                await r1.send(Setpoint(position=c1))
+                await r2.send(Setpoint(position=c2))
+                await asyncio.sleep(0.02)
+                assert time.monotonic() - t_cut < 3.0, "link loss not detected"
+            st1 = await r1.state()
+            assert not st1.ok and time.monotonic() - t_cut < 1.6
+            await r2.hold()  # what the robot service does when a teammate is lost
+            assert r2.watchdog == "hold"
+            # vehicle 1: no setpoints reach it any more -> PX4's failsafe: hold, then land
+            t_end = time.monotonic() + 15
+            while e1.snapshot()["armed"] and time.monotonic() < t_end:
+                await asyncio.sleep(0.1)
+            s1 = e1.snapshot()
+            assert e1.counters["failsafes"] == 1 and not s1["armed"] and s1["landed"]
+            assert any("offboard signal lost" in t for t in e1.statustexts)
+            assert np.linalg.norm(e2.snapshot()["position"] - c2) < 0.1  # vehicle 2 held
+            await r2.finish()
+            e1.set_link(True)
+            await r1.finish()  # link back: it sees the vehicle landed and disarmed
+            assert not e2.snapshot()["armed"] and e2.snapshot()["landed"]
+        finally:
+            for t in feeds:
+                t.cancel()
+            await asyncio.gather(r1.close(), r2.close())
+
+    asyncio.run(asyncio.wait_for(main(), 110))
