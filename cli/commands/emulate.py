@@ -26,6 +26,10 @@ def _register_px4(dev: Any) -> None:
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id 1..254 (default 1)")
     p.add_argument("--bind-port", type=int, default=0,
                    help="the emulator's own UDP port (default: any free port)")
+    p.add_argument("--count", type=int, default=1,
+                   help="run N vehicles like PX4 SITL multi-instance: vehicle i sends to "
+                   "PORT+i with system id SYSID+i, parked SPACING m apart along x (default 1)")
+    p.add_argument("--spacing", type=float, default=2.0, help="m between vehicles (default 2)")
     p.add_argument("--position", default="0,0", metavar="X,Y",
                    help="start position on the ground in the world frame, m (default 0,0)")
     p.add_argument("--no-gps", action="store_true",
@@ -34,6 +38,8 @@ def _register_px4(dev: Any) -> None:
     p.add_argument("--mass", type=float, default=1.5, help="vehicle mass, kg (default 1.5)")
     p.add_argument("--thrust-to-weight", type=float, default=5.0,
                    help="maximum thrust / weight (default 5: hovers at 20 %%)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a PX4 parameter at boot, e.g. --param COM_OF_LOSS_T=0.5 (repeatable)")
     p.add_argument("--duration", type=float, default=0.0,
                    help="stop after this many seconds (default: run until Ctrl-C)")
     p.add_argument("--status-every", type=float, default=0.0,
@@ -58,6 +64,26 @@ def register(sub: Any) -> None:
     p.set_defaults(func=_usage)
 
 
+def _parse_params(items: list[str]) -> dict[str, float | int]:
+    from sim.px4_emulator.params import DEFAULTS, INT32
+
+    types = {n: t for n, t, _ in DEFAULTS}
+    out: dict[str, float | int] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        name = name.strip().upper()
+        if not sep or name not in types:
+            known = ", ".join(sorted(types))
+            raise CliError(f"--param expects NAME=VALUE with a known PX4 parameter, got "
+                           f"'{item}' (known: {known})")
+        try:
+            out[name] = int(value) if types[name] == INT32 else float(value)
+        except ValueError:
+            kind = "an integer" if types[name] == INT32 else "a number"
+            raise CliError(f"--param {name} needs {kind}, got '{value}'") from None
+    return out
+
+
 def run_px4(args: Any) -> int:
     from sim.px4_emulator import MultirotorParams, Px4Emulator
     from sim.px4_emulator.multirotor import G
@@ -71,16 +97,32 @@ def run_px4(args: Any) -> int:
     if not args.mass > 0 or not args.thrust_to_weight > 1.0:
         raise CliError("--mass must be > 0 and --thrust-to-weight > 1")
     x, y = parse_xy(args.position)
+    if not 1 <= args.count <= 16 or args.sysid + args.count - 1 > 254 or \
+            args.port + args.count - 1 > 65535:
+        raise CliError("--count must be 1..16 with SYSID+COUNT-1 <= 254 and PORT+COUNT-1 <= 65535")
+    if args.count > 1 and args.bind_port:
+        raise CliError("--bind-port works with a single vehicle only")
     params = MultirotorParams(mass=args.mass, max_thrust_n=args.thrust_to_weight * args.mass * G)
+    px4_params = _parse_params(args.param)
+    emus = []
     try:
-        emu = Px4Emulator(args.port, args.sysid, bind_port=args.bind_port, params=params,
-                          position=(x, y, 0.0), gps=not args.no_gps,
-                          log=lambda s: print(f"[px4 {args.sysid}] {s}", file=sys.stderr))
+        for i in range(args.count):
+            sysid = args.sysid + i
+            emus.append(Px4Emulator(
+                args.port + i, sysid, bind_port=args.bind_port, params=params,
+                position=(x + i * args.spacing, y, 0.0), gps=not args.no_gps,
+                px4_params=px4_params,
+                log=lambda s, n=sysid: print(f"[px4 {n}] {s}", file=sys.stderr)))
     except OSError as e:
+        for emu in emus:
+            emu.stop()
         raise CliError(f"cannot bind UDP port {args.bind_port} on 127.0.0.1: {e}") from None
-    emu.start()
-    print(f"PX4 emulator sysid {args.sysid}: 127.0.0.1:{emu.local_port} -> 127.0.0.1:{args.port} "
-          f"(MAVSDK: udpin://0.0.0.0:{args.port}); Ctrl-C to stop", file=sys.stderr)
+    for emu in emus:
+        emu.start()
+        print(f"PX4 emulator sysid {emu.sysid}: 127.0.0.1:{emu.local_port} -> "
+              f"127.0.0.1:{emu.client[1]} (MAVSDK: udpin://0.0.0.0:{emu.client[1]})",
+              file=sys.stderr)
+    print("Ctrl-C to stop", file=sys.stderr)
     t0 = time.monotonic()
     next_status = t0 + args.status_every if args.status_every > 0 else float("inf")
     interrupted = False
@@ -88,22 +130,29 @@ def run_px4(args: Any) -> int:
         while args.duration <= 0 or time.monotonic() - t0 < args.duration:
             time.sleep(0.1)
             if time.monotonic() >= next_status:
-                s = emu.snapshot()
-                p = s["position"]
-                print(f"[px4 {args.sysid}] {s['mode']} armed={s['armed']} "
-                      f"pos=({p[0]:.2f},{p[1]:.2f},{p[2]:.2f}) thrust={s['thrust_pct']:.1f}% "
-                      f"rx={s['counters']['rx_messages']}", file=sys.stderr)
+                for emu in emus:
+                    st = emu.snapshot()
+                    p = st["position"]
+                    print(f"[px4 {emu.sysid}] {st['mode']} armed={st['armed']} "
+                          f"pos=({p[0]:.2f},{p[1]:.2f},{p[2]:.2f}) "
+                          f"thrust={st['thrust_pct']:.1f}% rx={st['counters']['rx_messages']}",
+                          file=sys.stderr)
                 next_status += args.status_every
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        snap = emu.snapshot()
-        emu.stop()
-    result = {
-        "device": "px4", "sysid": args.sysid, "client_port": args.port,
-        "local_port": emu.local_port, "seconds": round(time.monotonic() - t0, 3),
-        "mode": snap["mode"], "armed": snap["armed"], "position": snap["position"],
-        "thrust_pct": snap["thrust_pct"], "battery": snap["battery"], **snap["counters"],
-    }
+        snaps = [emu.snapshot() for emu in emus]
+        for emu in emus:
+            emu.stop()
+    vehicles = [{
+        "sysid": emu.sysid, "client_port": emu.client[1], "local_port": emu.local_port,
+        "mode": sn["mode"], "armed": sn["armed"], "position": sn["position"],
+        "thrust_pct": sn["thrust_pct"], "battery": sn["battery"], **sn["counters"],
+    } for emu, sn in zip(emus, snaps, strict=True)]
+    result: dict[str, Any] = {"device": "px4", "seconds": round(time.monotonic() - t0, 3)}
+    if len(vehicles) == 1:
+        result.update(vehicles[0])
+    else:
+        result["vehicles"] = vehicles
     emit(result, args.json, title="PX4 emulator")
     return 130 if interrupted else 0
