@@ -28,8 +28,15 @@ The paper states the method in three sentences; this is our reading, made comput
 4. Speed: a step takes half a period of free rocking at amplitude A (`period.period_quadrature`),
    the fastest achievable; speed = forward per step / (T / 2).
 
-Nothing here is fitted to the paper's printed numbers (1.9/1.1/0.8 cm for the large-steel object
-at nutation 20/25/30 deg with 3-5 % loss; 4.1 cm / 1.3 cm for the moai).
+Nothing here is fitted to the paper's printed numbers. How it compares (this reading, computed):
+large-steel, amplitude 30 deg, loss 3-5 %: 0.14-0.24 / 0.14-0.23 / 0.13-0.22 cm per step at
+nutation 20/25/30 deg (paper's prediction 1.9 / 1.1 / 0.8 cm, measured 1.07 / 0.93 / 0.84 cm);
+moai at nutation 15 deg: 0.53 cm per step, 1.2 cm/s at amplitude 20 deg and 15 % loss (paper
+4.1 cm, 10.3 cm/s), 0.20 cm, 0.49 cm/s at 15 deg and 10 % (paper 1.3 cm, 3.3 cm/s); period
+0.89 s / 0.81 s (paper 0.8 s). The quasi-static tilt that just restores the energy is an order
+of magnitude smaller than the tilts of the experiments (Fig. 7: up to 10 cm), so this reading
+underestimates the precession per step, and with it the forward distance, by about 8x; it
+also gives a much weaker fall with nutation than the paper's 1.9 / 1.1 / 0.8.
 """
 
 from __future__ import annotations

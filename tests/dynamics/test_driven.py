@@ -61,3 +61,37 @@ def test_energy_balance_along_a_driven_trajectory(name):
     # the damping alone takes energy out; the test is not trivially satisfied by it
     assert simpson(P_damp, x=t) < 0
     assert abs(E[-1] - E[0]) > 1e-3 * simpson(np.abs(P), x=t)
+
+
+def test_a_csample_callable_drives_like_the_6_vector():
+    """The gait's CSample (position, velocity, acceleration) is accepted as the C reference."""
+    from dataclasses import dataclass
+
+    @dataclass
+    class Sample:
+        t: float
+        position: np.ndarray
+        velocity: np.ndarray
+        acceleration: np.ndarray
+
+    obj = PRESETS["small-steel"]
+    y0 = release_state(obj, math.radians(25), math.radians(10))
+    c0 = dae.c_position(y0[:5], obj.params)
+    ref = _c_motion(c0, 0.03, 4.0)
+
+    def sample(t: float) -> Sample:
+        r = ref(t)
+        return Sample(t, np.array([r[0], r[1], c0[2]]), np.array([r[2], r[3], 0.0]),
+                      np.array([r[4], r[5], 0.0]))
+
+    y0[5:] = kinematics.consistent_velocity(obj, y0[:5], 0.0, ref(0.0)[2:4])
+    a = integrate.simulate(obj, y0, 0.5, c_ref=ref, t_eval=np.array([0.5]))
+    b = integrate.simulate(obj, y0, 0.5, c_ref=sample, t_eval=np.array([0.5]))
+    np.testing.assert_array_equal(a.y, b.y)
+    fa = integrate.run_fixed(obj, y0, 1e-3, 500, c_ref=ref)
+    fb = integrate.run_fixed(obj, y0, 1e-3, 500, c_ref=sample)
+    np.testing.assert_array_equal(fa.y_end, fb.y_end)
+    # C follows the moving reference, and the two integrators agree
+    c_end = dae.c_position(fa.y_end[:5], obj.params)
+    np.testing.assert_allclose(c_end[:2], ref(0.5)[:2], atol=1e-12)
+    np.testing.assert_allclose(fa.y_end, a.y[-1], atol=1e-7)
