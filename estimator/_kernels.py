@@ -336,8 +336,9 @@ def mocap_residual(x, pos, R_meas, R_bm, r_bm, R):
 
 
 @_jit
-def c_residual(x, c_meas, p):
-    """Innovation of the horizontal position of C (from the robot state) and H."""
+def c_residual(x, c_meas, p, n):
+    """Innovation of the position of C (from the robot state) and H: the horizontal position
+    (n = 2) or also its height (n = 3)."""
     D = np.empty(3)
     CM = np.empty(3)
     C = np.empty(3)
@@ -348,11 +349,10 @@ def c_residual(x, c_meas, p):
     JC = np.empty((3, 5))
     JG = np.empty((3, 5))
     dae.jacobians(x[0], x[1], x[2], x[3], x[4], m, R, L, xcm, zcm, g, JCM, JC, JG)
-    y = np.empty(2)
-    y[0] = c_meas[0] - C[0]
-    y[1] = c_meas[1] - C[1]
-    H = np.zeros((2, NX))
-    for i in range(2):
+    y = np.empty(n)
+    H = np.zeros((n, NX))
+    for i in range(n):
+        y[i] = c_meas[i] - C[i]
         for j in range(5):
             H[i, j] = JC[i, j]
     return y, H

@@ -66,12 +66,13 @@ class EstimatorConfig:
     mocap_pos_noise: float = 0.0005
     mocap_rot_noise: float = math.radians(0.2)
     c_noise: float = 0.0005
+    c_use_height: bool = True        # the robot holds C's height too (caging, taut cables)
     # process model
     c_spin: float = 0.01
-    rate_noise: float = 1.5          # rad/s^2/sqrt(Hz) on the Euler rates
+    rate_noise: float = 0.25         # rad/s^2/sqrt(Hz) on the Euler rates
     slip_noise: float = 0.002        # m/sqrt(s) on x_D, y_D
     yaw_offset_walk: float = 0.002   # rad/sqrt(s)
-    c_jerk: float = 400.0            # spectral density of the jerk of C (tracker), m^2/s^5
+    c_jerk: float = 100.0            # spectral density of the jerk of C (tracker), m^2/s^5
     use_c_accel: bool = True
     max_substep: float = 0.005
     # robustness
@@ -132,7 +133,7 @@ class _CTracker:
 class _Item:
     t: float
     seq: int
-    kind: str                 # "imu" | "mocap" | "c"
+    kind: str                 # "imu" | "mocap" | "c" (control point)
     data: tuple
 
 
@@ -167,12 +168,12 @@ class ObjectEstimator:
         self.R_bm = K.quat_to_matrix(np.asarray(c.mocap_rotation, dtype=float))
         self.r_bm = np.asarray(c.mocap_offset, dtype=float)
         self._robots = {k: np.asarray(v, dtype=float) for k, v in c.robot_offsets.items()}
-        self._gate = {n: float(chi2.ppf(c.gate_prob, n)) for n in (2, 3, 6)}
+        self._gate = {n: float(chi2.ppf(c.gate_prob, n)) for n in range(1, 7)}
         self._R_gyro = np.eye(3) * c.gyro_noise**2
         self._R_quat = np.eye(3) * c.imu_quat_noise**2
         self._R_imu = np.diag([c.gyro_noise**2] * 3 + [c.imu_quat_noise**2] * 3)
         self._R_mocap = np.diag([c.mocap_pos_noise**2] * 3 + [c.mocap_rot_noise**2] * 3)
-        self._R_c = np.eye(2) * c.c_noise**2
+        self._R_c = np.eye(3) * c.c_noise**2
         q = np.zeros(NX)
         q[0:2] = c.slip_noise**2
         q[2:5] = 1e-8
@@ -215,7 +216,7 @@ class ObjectEstimator:
         accel = _vec(getattr(sample, "accel", np.zeros(3)), 3)
         if t is None or quat is None or gyro is None or accel is None:
             return self._count("malformed_imu")
-        if not (np.all(np.isfinite(quat)) and np.all(np.isfinite(gyro))
+        if not (math.isfinite(t) and np.all(np.isfinite(quat)) and np.all(np.isfinite(gyro))
                 and np.all(np.isfinite(accel))):
             return self._count("nonfinite_imu")
         quat = self._unit(quat, "imu")
@@ -233,10 +234,10 @@ class ObjectEstimator:
         quat = _vec(getattr(pose, "quat", None), 4)
         if t is None or pos is None or quat is None or not isinstance(body, str):
             return self._count("malformed_mocap")
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
+        if not (math.isfinite(t) and np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
             return self._count("nonfinite_mocap")
         if body in self._robots:
-            return self.push_control_point(t, pos + self._robots[body])
+            return self.push_control_point(t, pos + self._robots[body], source=body)
         if body != self.cfg.mocap_body:
             return self._count("unknown_body")
         quat = self._unit(quat, "mocap")
@@ -246,15 +247,17 @@ class ObjectEstimator:
             return
         self._add(_Item(t, self._next_seq(), "mocap", (pos, K.quat_to_matrix(quat))))
 
-    def push_control_point(self, t: float, c: np.ndarray) -> None:
-        """The control point C ({s}) from the robot state at time t."""
-        tt = self._time(ControlPointSample(t, c), "c") if isinstance(t, (int, float)) else None
+    def push_control_point(self, t: float, c: np.ndarray, source: str = "robot") -> None:
+        """The control point C ({s}) at time t from the robot state (or a robot's mocap body:
+        `source` names the stream whose time stamps must increase)."""
+        tt = (self._time(ControlPointSample(t, c), "control_point")
+              if isinstance(t, (int, float)) else None)
         cv = _vec(c, 3)
         if tt is None or cv is None:
             return self._count("malformed_control_point")
-        if not np.all(np.isfinite(cv)):
+        if not (math.isfinite(tt) and np.all(np.isfinite(cv))):
             return self._count("nonfinite_control_point")
-        if not self._stream_ok("c", tt):
+        if not self._stream_ok("control_point", tt, source):
             return
         self._tracker.update(tt, cv)
         self._last_c = (tt, cv.copy())
@@ -295,10 +298,7 @@ class ObjectEstimator:
         t = getattr(sample, "t", None)
         if isinstance(t, bool) or not isinstance(t, (int, float, np.floating)):
             return None
-        if not math.isfinite(float(t)):
-            self._count(f"nonfinite_{kind}")
-            return None
-        return float(t)
+        return float(t)  # may be nan/inf: the caller counts it as non-finite
 
     def _unit(self, quat: np.ndarray, kind: str) -> np.ndarray | None:
         n = float(np.linalg.norm(quat))
@@ -307,8 +307,9 @@ class ObjectEstimator:
             return None
         return quat / n
 
-    def _stream_ok(self, stream: str, t: float) -> bool:
-        last = self._stream_t.get(stream)
+    def _stream_ok(self, stream: str, t: float, source: str = "") -> bool:
+        key = f"{stream}:{source}"
+        last = self._stream_t.get(key)
         if last is not None and t <= last:
             self._count(f"time_backwards_{stream}")
             return False
@@ -325,7 +326,7 @@ class ObjectEstimator:
         if self.initialized and t < self._t - self.cfg.history:
             self._count(f"too_late_{stream}")
             return False
-        self._stream_t[stream] = t
+        self._stream_t[key] = t
         return True
 
     # ----------------------------------------------------------------- time line
@@ -457,8 +458,9 @@ class ObjectEstimator:
         else:
             c, a_c = item.data
             self._a_c = np.asarray(a_c, dtype=float).copy()
-            y, H = K.c_residual(self.ekf.x, c, self.p)
-            ok = self._update(y, H, self._R_c, "control_point", first)
+            n = 3 if self.cfg.c_use_height else 2
+            y, H = K.c_residual(self.ekf.x, c, self.p, n)
+            ok = self._update(y, H, self._R_c[:n, :n], "control_point", first)
             if first:
                 self._count("control_point")
         if ok:
