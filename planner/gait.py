@@ -151,7 +151,8 @@ class Gait:
             kappa0 = k_model
         self.walk_direction = self._walk_direction(gy, gx)
         # the pumping direction changes with the amplitude for some objects: a small table
-        amps = sorted({min(config.amplitude, a) for a in (5.0, 12.0, 25.0)} | {config.amplitude})
+        amps = sorted({min(config.amplitude, a) for a in (3.0, 6.0, 10.0, 15.0, 20.0, 25.0,
+                                                          30.0, 35.0)} | {config.amplitude})
         self._dir_table = []
         for a in amps:
             ay, ax = pumping_gradient(obj, config.nutation, a, config.tilt_time)
@@ -178,6 +179,7 @@ class Gait:
         self._middle_headings: list[float] = []
         self._backward = False
         self._kick_t = math.inf
+        self._pending: tuple | None = None
         self._kick_side = 1
         self._heading = math.nan
         self._desired: float | None = None
@@ -230,6 +232,8 @@ class Gait:
                 pos = self._position()
                 self.heading_ctl.set(Guidance("heading", heading=math.radians(deg),
                                               origin=(float(pos[0]), float(pos[1]))))
+                if self._phase != "WALK":
+                    self._pending = ("heading", math.radians(deg), 0)
                 return {"ok": True, "mode": "heading", "deg": deg}
             if name == "waypoint":
                 x, y = float(args["x"]), float(args["y"])
@@ -240,9 +244,16 @@ class Gait:
                 return {"ok": True, "mode": "waypoint", "x": x, "y": y}
             if name == "circle":
                 r = float(args["radius"])
-                if not r > 0:
+                if not (r > 0 and math.isfinite(r)):
                     raise ValueError(f"circle radius must be > 0, got {r}")
                 direction = int(args.get("direction", 1))
+                if direction not in (1, -1):
+                    raise ValueError(f"circle direction must be +1 or -1, got {direction}")
+                if self._phase != "WALK" and not ("cx" in args and "cy" in args):
+                    # the circle starts where and how the object walks off: placed at WALK
+                    self._pending = ("circle", r, direction)
+                    self.heading_ctl.set(Guidance("circle", radius=r, direction=direction))
+                    return {"ok": True, "mode": "circle", "radius": r, "centre": None}
                 pos = self._position()
                 h = self._heading if math.isfinite(self._heading) else self._lean_heading()
                 if "cx" in args and "cy" in args:
@@ -461,6 +472,7 @@ class Gait:
             elif float(d @ h) > 0:
                 self._backward = False
         self._kick_t = math.inf
+        self._pending: tuple | None = None
         self._kick_side = 1
         return wrap(self._heading + (math.pi if self._backward else 0.0))
 
@@ -558,15 +570,19 @@ class Gait:
                 self._kick_t = t
                 self._kick_side = -self._kick_side
                 self._tilt(t, st, self._kick_side, self.cfg.kick, along_yg=True)
+            elif self._swingup_stalled():
+                # the tilts cannot pump more: walk at the amplitude reached
+                reached = self.steps[-1].energy
+                self.reasons.append(
+                    f"swing-up stalled at E = {reached:.4g} J of {self.e_desired:.4g} J: "
+                    "amplitude setpoint lowered")
+                self.e_desired = reached
+                self.energy.set_setpoint(reached)
+                self._enter_walk(st)
             elif self.steps and self.steps[-1].energy >= (1 - self.cfg.swingup_tolerance) * \
                     self.e_desired:
-                self._set_phase("WALK", t)
-                if self.heading_ctl.guidance is None:
-                    pos = self._guidance_position(st)
-                    h = (self._travel_heading() if math.isfinite(self._heading)
-                         else self._lean_heading())
-                    self.heading_ctl.set(Guidance("heading", heading=h,
-                                                  origin=(float(pos[0]), float(pos[1]))))
+                self._enter_walk(st)
+
         elif phase == "WALK":
             if self.heading_ctl.reached or (self._target_steps is not None
                                             and self.walk_steps >= self._target_steps):
@@ -579,6 +595,35 @@ class Gait:
         elif phase == "RAISE":
             if not self.traj.busy(t):
                 self._set_phase("IDLE", t)
+
+    def _swingup_stalled(self) -> bool:
+        """Twenty steps of the swing-up without 2 % energy gain over the ten before."""
+        sw = [s for s in self.steps if s.phase == "SWING_UP"]
+        if len(sw) < 30:
+            return False
+        a = np.mean([s.energy for s in sw[-20:-10]])
+        b = np.mean([s.energy for s in sw[-10:]])
+        return bool(b < 1.02 * a)
+
+    def _enter_walk(self, st: ObjectState) -> None:
+        """Into WALK; without a guidance yet, hold the heading of travel from here."""
+        self._set_phase("WALK", st.t)
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pos = self._guidance_position(st)
+            h = self._travel_heading() if math.isfinite(self._heading) else self._lean_heading()
+            if pending[0] == "heading":
+                self.heading_ctl.set(Guidance("heading", heading=pending[1],
+                                              origin=(float(pos[0]), float(pos[1]))))
+            else:
+                r, d = pending[1], pending[2]
+                centre = (pos[0] - d * r * math.sin(h), pos[1] + d * r * math.cos(h))
+                self.heading_ctl.set(Guidance("circle", target=centre, radius=r, direction=d))
+        elif self.heading_ctl.guidance is None:
+            pos = self._guidance_position(st)
+            h = self._travel_heading() if math.isfinite(self._heading) else self._lean_heading()
+            self.heading_ctl.set(Guidance("heading", heading=h,
+                                          origin=(float(pos[0]), float(pos[1]))))
 
 
 def heading_error(desired: float, heading: float) -> float:

@@ -362,8 +362,14 @@ class ClosedLoopSim:
             "mode": guid.mode if guid else None,
         }
         if guid is not None and guid.mode == "waypoint":
-            c_end = res.c[-1, :2] if len(res.c) else np.zeros(2)
-            out["waypoint_miss_m"] = float(np.hypot(*(np.array(guid.target) - c_end)))
+            # C' when the gait left WALK (the raise afterwards moves C back over G)
+            ph = np.array(res.phase)
+            idx = np.where(ph == "WALK")[0]
+            k = idx[-1] if len(idx) else len(res.c) - 1
+            out["waypoint_miss_m"] = float(np.hypot(*(np.array(guid.target) - res.c[k, :2])))
+            out["waypoint_miss_final_c_m"] = float(np.hypot(*(np.array(guid.target)
+                                                              - res.c[-1, :2])))
+            out["waypoint_reached"] = bool(g.heading_ctl.reached)
         if guid is not None and guid.mode == "circle" and walk:
             cs = np.array([s.c[:2] for s in walk])
             r = np.hypot(cs[:, 0] - guid.target[0], cs[:, 1] - guid.target[1])
