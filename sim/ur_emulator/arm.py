@@ -11,7 +11,7 @@ or acceleration limit, or one past a joint limit, trips a protective stop, as on
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -41,6 +41,7 @@ class Motion:
     speed: np.ndarray | None = None  # speedj (6 joints) or speedl (twist, base frame)
     speed_now: np.ndarray | None = None
     done: bool = False
+    history: list[tuple[float, np.ndarray]] = field(default_factory=list)
 
 
 def trapezoid(length: float, v: float, a: float, t: float) -> float:
@@ -148,28 +149,41 @@ class ArmSim:
         )
 
     def servoj(
-        self, t: float, q: np.ndarray, servo_time: float, lookahead: float, gain: float
+        self, t: float, q: np.ndarray, servo_time: float, lookahead: float, gain: float,
+        seq: int | None = None,
     ) -> None:
+        """Track q. `seq` counts the client's servo packets: the target velocity is estimated
+        on the client's clock (packets x servo_time), because packets reach us in bursts when
+        the client or this process is descheduled, and arrival times would turn a burst into
+        an acceleration spike."""
         q = np.asarray(q, dtype=float)
+        servo_time = max(servo_time, 0.002)
         m = self.motion
+        stamp = float(seq) * servo_time if seq is not None else t
         if m.kind != "servoj":
             m = Motion(kind="servoj", t0=t, target_q=q.copy(), target_qd=np.zeros(6), target_t=t)
+            m.history = [(stamp, q.copy())]
         elif m.target_q is not None and not np.array_equal(q, m.target_q):
-            dt = max(t - m.target_t, servo_time, 1e-3)
-            m.target_qd = (q - m.target_q) / dt
+            m.history.append((stamp, q.copy()))
+            window = max(m.lookahead, 0.02)
+            while len(m.history) > 2 and stamp - m.history[1][0] >= window:
+                m.history.pop(0)
+            s_old, q_old = m.history[0]
+            m.target_qd = (q - q_old) / max(stamp - s_old, servo_time)
             m.target_q = q.copy()
             m.target_t = t
-        m.servo_time = max(servo_time, 0.002)
+        m.servo_time = servo_time
         m.lookahead = min(max(lookahead, 0.03), 0.2)
         m.gain = min(max(gain, 100.0), 2000.0)
         self.motion = m
 
     def servol(
-        self, t: float, pose: np.ndarray, servo_time: float, lookahead: float, gain: float
+        self, t: float, pose: np.ndarray, servo_time: float, lookahead: float, gain: float,
+        seq: int | None = None,
     ) -> None:
         near = self.motion.target_q if self.motion.kind == "servoj" else self.q
         q = K.ik_nearest(self.model, K.pose_to_matrix(pose), near, self.tcp)
-        self.servoj(t, q, servo_time, lookahead, gain)
+        self.servoj(t, q, servo_time, lookahead, gain, seq)
 
     def speedj(self, t: float, qd: np.ndarray, a: float) -> None:
         cur = self.qd.copy()
@@ -223,8 +237,9 @@ class ArmSim:
                 m.done = True
         elif m.kind == "servoj":
             assert m.target_q is not None and m.target_qd is not None
-            if t - m.target_t > 2.0 * m.servo_time + 0.004:
+            if t - m.target_t > max(2.0 * m.servo_time + 0.004, 0.5 * m.lookahead):
                 m.target_qd = np.zeros(6)  # the stream paused: hold the last target
+                m.history = m.history[-1:]
             w = 1.0 / m.lookahead * math.sqrt(m.gain / 300.0)
             qdd = w * w * (m.target_q - self.q) + 2.0 * w * (m.target_qd - self.qd)
             self.qd = self.qd + qdd * dt

@@ -29,6 +29,7 @@ import socket
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -145,6 +146,9 @@ class URControllerEmulator:
         self.out_double = [0.0] * 48
         self.input_seen: dict[str, float] = {}
         self.input_packages: dict[int, int] = {}  # per input recipe id
+        self.stream_packets = 0  # servoJ/servoL packets received (the client's servo clock)
+        self.servo_trace: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = deque(
+            maxlen=50)  # the last servo commands as processed (t, x, q, qd): for diagnosis
         # logs
         self.command_log: list[tuple[float, int, str]] = []
         self.unknown_commands: dict[int, int] = {}
@@ -393,6 +397,8 @@ class URControllerEmulator:
             now = self.t
             self.input_packages[payload[0]] = self.input_packages.get(payload[0], 0) + 1
             with self.lock:
+                if values.get(f"input_int_register_{self.reg_offset}") in (11, 24):
+                    self.stream_packets += 1
                 self.in_regs.update(values)
                 for n in values:
                     self.input_seen[n] = now
@@ -642,10 +648,12 @@ class URControllerEmulator:
                 x = self._doubles(0, 6)
                 st, la, g = (self._reg_in_double(8), self._reg_in_double(9),
                              self._reg_in_double(10))
+                seq = self.stream_packets
                 if cmd == 11:
-                    arm.servoj(t, x, st, la, g)
+                    arm.servoj(t, x, st, la, g, seq)
                 else:
-                    arm.servol(t, x, st, la, g)
+                    arm.servol(t, x, st, la, g, seq)
+                self.servo_trace.append((t, x, arm.q.copy(), arm.qd.copy()))
                 return True
             if cmd in (15, 16, 33, 34):  # speedStop, servoStop, stopL, stopJ
                 dec = self._reg_in_double(0)

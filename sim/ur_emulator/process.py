@@ -49,7 +49,9 @@ def _get(emu: Any, name: str) -> Any:
         value = getattr(emu, name)
         if isinstance(value, np.ndarray):
             return value.copy()
-        if isinstance(value, (list, dict)):
+        if isinstance(value, (list, dict, tuple)) or type(value).__name__ == "deque":
+            return list(value) if not isinstance(value, dict) else dict(value)
+        if False:
             return type(value)(value)
         return value
 
