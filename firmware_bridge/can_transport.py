@@ -18,6 +18,8 @@ import logging
 import os
 import selectors
 import socket
+import sys
+import termios
 import threading
 import time
 import tty
@@ -83,6 +85,22 @@ class SlcanPtyAdapter:
             self._flush_locked()
         self.stats["frames_sent"] += 1
         return True
+
+    def pending(self) -> int:
+        """Bytes not yet read by the host: ours plus those in the pty's input queue."""
+        with self._lock:
+            n = len(self._out)
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError:
+            return n
+        try:
+            buf = fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0")
+            return n + int.from_bytes(buf, sys.byteorder)
+        except OSError:
+            return n
+        finally:
+            os.close(fd)
 
     def _flush_locked(self) -> None:
         while self._out:
@@ -212,6 +230,11 @@ class SocketcandServer:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="socketcand", daemon=True)
         self._thread.start()
+
+    def pending(self) -> int:
+        """Bytes queued for clients and not yet handed to their sockets."""
+        with self._lock:
+            return sum(len(c.out) for c in self._clients if c.state == "raw")
 
     @property
     def n_raw_clients(self) -> int:

@@ -388,7 +388,10 @@ def run_from_args(a: argparse.Namespace, out: TextIO = sys.stdout,
             raise TimeoutError(f"no bridge opened {settings['channel']} within "
                                f"{a.wait_reader:.0f} s")
         stats = emu.run(stop)
-        time.sleep(0.2)      # let the last frames drain
+        t_end = time.monotonic() + 10.0      # let the reader drain the link before closing it
+        while transport.pending() and time.monotonic() < t_end:
+            time.sleep(0.02)
+        time.sleep(0.1)
         stats["transport"] = dict(transport.stats)
         return stats
     finally:

@@ -124,22 +124,22 @@ def test_slcan_pty_delivers_every_sample(tmp_path: Path, fd: bool) -> None:
 
 def test_bridge_rides_through_an_adapter_unplug_and_a_new_node(tmp_path: Path) -> None:
     link = tmp_path / "ttyIMU1"
-    a = Run(["--transport", "slcan", "--link", str(link), "--duration", "1.5", "--seed", "1"],
-            reopen_after_s=1.0)
+    a = Run(["--transport", "slcan", "--link", str(link), "--duration", "3", "--seed", "1",
+             "--rate", "100"], reopen_after_s=1.0, rate_hz=100.0)
     a.wait()
     n_a = len(a.samples)
     # the first emulator is gone (pty closed): a second one appears on the same link
-    b = Run(["--transport", "slcan", "--link", str(link), "--duration", "1.5", "--seed", "2",
-             "--clock-offset", "100"], bridge=a.bridge)
+    b = Run(["--transport", "slcan", "--link", str(link), "--duration", "3", "--seed", "2",
+             "--rate", "100", "--clock-offset", "100"], bridge=a.bridge)
     b.wait()
     for _ in range(40):
-        if a.samples and a.samples[-1].t_node > 101.3:
+        if a.samples and a.samples[-1].t_node > 102.9:
             break
         a.stop.wait(0.05)
     h = a.close()
     assert n_a > 250
     late = [s for s in a.samples if s.t_node >= 100.0]
-    assert len(late) > 250, h
+    assert len(late) > 250, h          # 300 sent
     # the pty closing is an interface error (EIO): closed, reopened on the same link; the new
     # node (ST_BOOT, seq from 0) is a sender reset, not a gap of 100 s
     assert h["bus_errors"] >= 1 and h["reopens"] >= 1, h
