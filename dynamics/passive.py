@@ -39,10 +39,16 @@ class PassiveRun:
 Trajectory = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # y0, t, y, turning times
 
 
-def figures(obj: ObjectModel, nutation: float, amplitude: float, traj: Trajectory
-            ) -> PassiveRun:
-    """The conservation figures of a trajectory from `adaptive_trajectory`/`fixed_trajectory`."""
+def figures(obj: ObjectModel, nutation: float, amplitude: float, traj: Trajectory,
+            max_samples: int = 200_000) -> PassiveRun:
+    """The conservation figures of a trajectory from `adaptive_trajectory`/`fixed_trajectory`.
+
+    Long trajectories are evaluated on every k-th sample only (at most `max_samples`, the last
+    one always included), so their maxima are taken over those samples."""
     y0, t, y, turning = traj
+    if len(t) > max_samples:
+        idx = np.unique(np.append(np.arange(0, len(t), -(-len(t) // max_samples)), len(t) - 1))
+        t, y = t[idx], y[idx]
     p = obj.params
     c0 = dae.c_position(y0[:5], p)
     E = np.empty(len(t))
