@@ -80,8 +80,9 @@ def simulate(obj: ObjectModel, y0: np.ndarray, t_end: float, c_ref: CRef = None,
              max_events: int | None = None, dense: bool = False) -> Solution:
     """Adaptive DOP853 integration from y0 over [t0, t_end] with phi = 0 and phi_dot = 0 events.
 
-    `max_events` stops at that many turning points (e.g. 2 for one full period from rest).
-    An event exactly at t0 (release at rest has phi_dot = 0) is not counted."""
+    `alpha` is the Baumgarte gain (1/s) that pulls the velocity rows and C's position back onto
+    the constraints; `max_events` stops at that many turning points (e.g. 2 for one full period
+    from rest). An event exactly at t0 (release at rest has phi_dot = 0) is not counted."""
     y0 = np.asarray(y0, dtype=float).copy()
     if y0.shape != (10,):
         raise ValueError(f"y0 must be the 10-vector (q, q_dot), got shape {y0.shape}")
