@@ -78,6 +78,8 @@ class GaitConfig:
     stop_amplitude: float = 4.0       # RAISE once the amplitude is below (deg)
     heading_gain: float = 2.5         # steer per rad of heading error
     heading_rate_gain: float = 4.0    # steer per rad of heading error change per step
+    heading_integral_gain: float = 0.1  # steer per rad-step of summed heading error
+    heading_bias_rate: float = 0.1    # per step: learning rate of the travel-direction bias
     steer_max: float = 0.8            # largest fraction by which one side's tilts are lessened
     steer_sign: int = 1               # which side to lessen for a positive heading error
     lookahead: float = 0.25           # guidance lookahead (m)
@@ -168,7 +170,7 @@ class Gait:
         self.detector = StepDetector()
         self.heading_ctl = HeadingController(config.heading_gain, config.heading_rate_gain,
                                              config.steer_max, config.lookahead,
-                                             config.steer_sign)
+                                             config.steer_sign, config.heading_integral_gain)
         self._phase = "IDLE"
         self.phases: list[str] = ["IDLE"]
         self.events: list[dict] = []
@@ -180,6 +182,8 @@ class Gait:
         self._backward = False
         self._kick_t = math.inf
         self._pending: tuple | None = None
+        self._gpos: list[np.ndarray] = []
+        self._bias = 0.0
         self._kick_side = 1
         self._heading = math.nan
         self._desired: float | None = None
@@ -435,6 +439,8 @@ class Gait:
         else:
             self.energy.u_max = self.cfg.u_max_swingup if phase == "SWING_UP" else self.cfg.u_max
             u = self.energy.tilt(E)
+            self._gpos = (self._gpos + [self._guidance_position(st)])[-10:]
+            self._update_bias()
             if phase == "WALK":
                 pos = self._guidance_position(st)
                 self._desired = self.heading_ctl.desired_heading(pos)
@@ -461,8 +467,26 @@ class Gait:
         return c
 
     def _travel_heading(self) -> float:
-        """Heading of travel: the lean heading, turned by 180 deg for an object that walks
-        backward (some presets do, depending on the tilt direction that pumps)."""
+        """Heading of travel: the lean heading (fast, smooth) plus a slowly learnt bias, the
+        mean difference between the direction in which the object's position (C' averaged over
+        two steps) actually moved over the last eight steps and the lean heading. Steering
+        lessens one side's tilts, which also shifts C sideways, so the lean direction alone
+        would mislead the guidance; the displacement alone reacts to every steer at once and
+        makes the loop chatter."""
+        return wrap(self._lean_travel_heading() + self._bias)
+
+    def _update_bias(self) -> None:
+        gp = self._gpos
+        if len(gp) >= 9 and math.isfinite(self._heading):
+            d = gp[-1] - gp[-9]
+            if math.hypot(d[0], d[1]) > 5e-3:
+                meas = wrap(math.atan2(d[1], d[0]) - self._lean_travel_heading())
+                self._bias = wrap(self._bias + self.cfg.heading_bias_rate
+                                  * wrap(meas - self._bias))
+
+    def _lean_travel_heading(self) -> float:
+        """The lean heading, turned by 180 deg for an object that walks backward (some presets
+        do, depending on the tilt direction that pumps)."""
         walk = [s for s in self.steps if s.phase in ("WALK", "SWING_UP")][-12:]
         if len(walk) >= 6 and math.isfinite(self._heading):
             d = walk[-1].c[:2] - walk[0].c[:2]
@@ -471,9 +495,6 @@ class Gait:
                 self._backward = True
             elif float(d @ h) > 0:
                 self._backward = False
-        self._kick_t = math.inf
-        self._pending: tuple | None = None
-        self._kick_side = 1
         return wrap(self._heading + (math.pi if self._backward else 0.0))
 
     def _heading_error(self) -> float:

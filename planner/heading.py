@@ -44,11 +44,16 @@ class Guidance:
 
 
 class HeadingController:
-    """Desired heading from the guidance, and the steer from the heading error (PD per step)."""
+    """Desired heading from the guidance, and the steer from the heading error, a PID per step:
+    the steer sets the turn per step (the heading integrates it), so the integral makes up for a
+    constant turn (a circle) or a constant bias (asymmetric pumping) without a standing error;
+    the derivative damps the loop."""
 
     def __init__(self, gain: float = 2.5, rate_gain: float = 4.0, steer_max: float = 0.8,
-                 lookahead: float = 0.25, sign: int = 1) -> None:
+                 lookahead: float = 0.25, sign: int = 1, integral_gain: float = 0.0) -> None:
         self.gain = gain
+        self.integral_gain = integral_gain
+        self._sum = 0.0
         self.rate_gain = rate_gain
         self.steer_max = steer_max
         self.lookahead = lookahead
@@ -60,6 +65,7 @@ class HeadingController:
     def set(self, guidance: Guidance) -> None:
         self.guidance = guidance
         self._prev_err = None
+        self._sum = 0.0
         self.reached = False
 
     def desired_heading(self, pos: np.ndarray) -> float | None:
@@ -101,5 +107,12 @@ class HeadingController:
         err = wrap(desired - heading)
         de = 0.0 if self._prev_err is None else wrap(err - self._prev_err)
         self._prev_err = err
-        s = self.sign * (self.gain * err + self.rate_gain * de)
+        s_pd = self.gain * err + self.rate_gain * de
+        s_try = self._sum + err
+        s = self.sign * (s_pd + self.integral_gain * s_try)
+        # anti-windup: integrate only while the steer is not saturated (or it unwinds)
+        if abs(s) < self.steer_max or abs(s_pd + self.integral_gain * s_try) < abs(
+                s_pd + self.integral_gain * self._sum):
+            self._sum = s_try
+        s = self.sign * (s_pd + self.integral_gain * self._sum)
         return float(np.clip(s, -self.steer_max, self.steer_max)), err
