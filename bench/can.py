@@ -5,7 +5,8 @@ sends through socketcand on 127.0.0.1 and through slcan on a pty; the bridge rea
 python-can's `socketcand` / `slcan` interfaces and decodes (cantools on the DBC, CRCs, group
 check, reassembly). frames_per_s = valid IMU frames decoded per second of wall time between the
 first and the last decoded sample (the smaller of the two transports); printed beside the
-required rate (200 samples/s x 5 frames = 1000 frames/s) and the offered rate. Also: transport
+required rate (200 samples/s x 5 frames = 1000 frames/s) and the offered rate; a second run at
+the required rate reports loss and latency there. Also: transport
 latency (emulator send -> bridge decode, both on CLOCK_MONOTONIC) and the decode-only capacity of
 the codec + reassembly in this process (no transport).
 
@@ -102,12 +103,18 @@ def main(argv: list[str] | None = None) -> int:
     kinds = ("socketcand", "slcan") if a.transport == "both" else (a.transport,)
     with tempfile.TemporaryDirectory(prefix="rw-bench-can-") as tmp:
         per = {k: through_transport(k, a.rate, a.duration, Path(tmp)) for k in kinds}
+        nominal = {k: through_transport(k, REQUIRED_SAMPLES_PER_S, a.duration, Path(tmp))
+                   for k in kinds}
     fps = min(r["frames_per_s"] for r in per.values())
     required = REQUIRED_SAMPLES_PER_S * FRAMES_PER_SAMPLE
     out = {"frames_per_s": fps, "required_frames_per_s": required,
            "required": f"{REQUIRED_SAMPLES_PER_S:.0f} samples/s x {FRAMES_PER_SAMPLE} frames",
            "meets_required": fps >= required, "offered_frames_per_s": a.rate * FRAMES_PER_SAMPLE,
-           "decode_only_frames_per_s": decode_only(), "transports": per}
+           "decode_only_frames_per_s": decode_only(), "transports": per,
+           "at_required_rate": {k: {f: r[f] for f in ("frames_per_s", "samples_sent",
+                                                     "samples_decoded", "latency_ms_p50",
+                                                     "latency_ms_p99")}
+                                for k, r in nominal.items()}}
     if a.json:
         print(json.dumps(out))
     else:

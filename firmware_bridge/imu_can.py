@@ -5,7 +5,8 @@ and hands each one to `on_sample(ImuSample)`.
 It never stops on bad input. Every frame that is not usable is dropped and counted by reason
 (foreign_id, bad_length, crc, group_crc, incomplete, duplicate); sequence gaps count the missed
 samples; a sender reset (node clock going back or ST_BOOT reappearing) resynchronises; no
-sample for `stale_after_s` marks the data stale; error frames with the bus-off class mark
+sample for `stale_after_s` marks the data stale (and a sample arriving `late_after_s` later
+than the best-case latency is counted late); error frames with the bus-off class mark
 bus-off until the controller restarts or frames flow again; an interface that raises or stays
 silent for `reopen_after_s` is closed and reopened with backoff. `health()` reports all of it.
 
@@ -89,6 +90,7 @@ class BridgeConfig:
     stale_after_s: float = 0.1
     reopen_after_s: float = 2.0        # silence after which the interface is reopened
     drift_ppm: float = 500.0
+    late_after_s: float = 0.05         # host time base: arrival later than the best case by this
     time_base: str = "host"            # "host" (monotonic) or "node"
     poll_s: float = 0.02
     options: dict[str, Any] = field(default_factory=dict)
@@ -114,7 +116,7 @@ class BridgeConfig:
 COUNTERS = ("frames", "samples", "foreign_id", "bad_length", "crc", "group_crc", "incomplete",
             "duplicate", "wrong_node", "remote", "gaps", "samples_missed", "sender_resets",
             "stale", "bus_off", "error_frames", "bus_errors", "reopens", "open_failures",
-            "bad_quat")
+            "bad_quat", "late")
 
 
 class SampleAssembler:
@@ -189,7 +191,12 @@ class SampleAssembler:
         if raw.status & ST_FUSION_OK and not (0.9 < n < 1.1):
             self.counters["bad_quat"] += 1
         t_node = self._t_node_base
-        t = t_node if self.cfg.time_base == "node" else t_node + self._offset_update(t_node, t_rx)
+        if self.cfg.time_base == "node":
+            t = t_node
+        else:
+            t = t_node + self._offset_update(t_node, t_rx)
+            if t_rx - t > self.cfg.late_after_s:    # queued somewhere: stale on arrival
+                self.counters["late"] += 1
         self.counters["samples"] += 1
         self.last_sample_rx = t_rx
         return ImuSample(t=t, quat=q, gyro=si["gyro"], accel=si["accel"], temp=si["temp"],

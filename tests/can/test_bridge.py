@@ -194,6 +194,14 @@ def test_host_time_base_maps_the_node_clock_onto_the_receive_clock() -> None:
             br.process(msg(arb, data), tm + 0.002 + 0.010 * rng.random())
     err = np.array([s.t for s in got]) - np.array(t_meas)
     assert np.all(err[200:] >= 0.0) and np.all(err[200:] < 0.004)
+    assert br.counters["late"] == 0
+    # a burst that sat 200 ms in a queue is counted late, and does not drag the time base
+    for k in range(4000, 4010):
+        tm = 500.0 + k / RATE * (1 + 100e-6)
+        for arb, data in node.next()[1]:
+            br.process(msg(arb, data), tm + 0.2)
+    assert br.counters["late"] == 10
+    assert got[-1].t - tm < 0.004
 
 
 def test_stale_and_bus_off_states() -> None:
