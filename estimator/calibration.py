@@ -82,11 +82,12 @@ def imu_mount_from_rocking(imu: Sequence[ImuSample], mocap: Sequence[MocapPose],
         if dt > 2.0 * baseline:
             continue
         w_b = K.log_rot(Rs[i].T @ Rs[j]) / dt   # mean body rate over [t_i, t_j]
-        sel = (ti >= tp[i]) & (ti <= tp[j])
-        if sel.sum() < 2:
+        if tp[i] < ti[0] or tp[j] > ti[-1] or ((ti >= tp[i]) & (ti <= tp[j])).sum() < 2:
             continue
+        # the gyro's mean over exactly the same interval (linear interpolation)
+        grid = np.linspace(tp[i], tp[j], 9)
         a_list.append(w_b)
-        b_list.append(gyro[sel].mean(axis=0))
+        b_list.append([float(np.interp(grid, ti, gyro[:, m]).mean()) for m in range(3)])
     if len(a_list) < 10:
         raise CalibrationError("too few overlapping IMU and mocap intervals")
     a = np.array(a_list)
@@ -135,7 +136,7 @@ def mocap_frame_from_rocking(obj: ObjectModel, mocap: Sequence[MocapPose], c: np
             out[4 * k + 1: 4 * k + 4] = C - c
         return out
 
-    sol = least_squares(residuals, np.zeros(6), method="lm", x_scale=1.0)
+    sol = least_squares(residuals, np.zeros(6), method="lm", xtol=1e-12, ftol=1e-12)
     res = float(np.sqrt(np.mean(sol.fun**2)))
     return MocapCalibration(K.matrix_to_quat(K.exp_rot(sol.x[:3])), sol.x[3:].copy(), res,
                             len(poses))

@@ -351,8 +351,9 @@ class ObjectEstimator:
     def _rewind_insert(self, item: _Item) -> None:
         i = bisect.bisect_right(self._times, item.t)
         ck = self._ckpts[i - 1] if i > 0 else self._base
-        if ck is None:
-            self._count(f"too_late_{item.kind}")
+        if ck is None or item.t < ck.t:
+            # older than anything kept (or than the initialisation)
+            self._count("too_late_" + {"c": "control_point"}.get(item.kind, item.kind))
             return
         self._count("late_rerun")
         later = self._items[i:]

@@ -1,0 +1,118 @@
+"""Late samples are put back in their place; a filter restarted mid-walk re-converges within
+one step."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dynamics import kinematics
+from estimator.filter import ObjectEstimator
+from estimator.types import ControlPointSample, ImuSample, MocapPose
+from sim.estimated import EstimatedObserver
+
+
+def _measured(obj, truth, t_end: float, seed: int = 5) -> tuple[list, EstimatedObserver]:
+    obs = EstimatedObserver(obj, seed=seed, mode="fused")
+    out: list = []
+    for t, y in zip(truth.t, truth.y, strict=True):
+        if t > t_end:
+            break
+        out += obs.sample(float(t), y)
+    return out, obs
+
+
+def _feed(est: ObjectEstimator, samples: list) -> None:
+    for s in samples:
+        if isinstance(s, ImuSample):
+            est.push_imu(s)
+        elif isinstance(s, MocapPose):
+            est.push_mocap(s)
+        elif isinstance(s, ControlPointSample):
+            est.push_control_point(s.t, s.position)
+
+
+def test_late_samples_give_the_same_state_as_in_order(obj, truth):
+    """Arrival order (latency) does not change the estimate: the filter rewinds and re-runs."""
+    samples, obs = _measured(obj, truth, 2.5)
+    in_order = sorted(samples, key=lambda s: s.t)
+    a = ObjectEstimator(obj, obs.estimator.cfg)
+    b = ObjectEstimator(obj, obs.estimator.cfg)
+    head = [s for s in in_order if s.t < 0.3]  # the same initialisation for both
+    tail = in_order[len(head):]
+    _feed(a, in_order)
+    # delivery order, and on top the IMU stream held back by 40 ms more (a slow CAN node)
+    rng = np.random.default_rng(0)
+    late = sorted(tail, key=lambda s: s.t + (0.04 if isinstance(s, ImuSample) else 0.0)
+                  + 0.001 * rng.random())
+    _feed(b, head + late)
+    assert b.counters["late_rerun"] > 100
+    assert a.counters.get("late_rerun", 0) == 0
+    sa, sb = a.state(2.5), b.state(2.5)
+    assert np.allclose(sa.q, sb.q, atol=1e-9) and np.allclose(sa.qd, sb.qd, atol=1e-8)
+    assert not any(k.startswith("too_late") for k in b.counters)
+
+
+def test_a_sample_older_than_the_history_is_rejected(obj, truth):
+    samples, obs = _measured(obj, truth, 2.0)
+    est = ObjectEstimator(obj, obs.estimator.cfg)
+    _feed(est, samples)
+    before = est.state(2.0)
+    c = next(s for s in samples if isinstance(s, ControlPointSample))
+    # a second robot's stream whose first sample is older than the history
+    est.push_control_point(2.0 - est.cfg.history - 0.3, c.position, source="robot-2")
+    assert est.counters["too_late_control_point"] == 1
+    # within the history it is put in its place
+    est.push_control_point(1.9, truth.c[1900], source="robot-3")
+    assert est.counters["late_rerun"] >= 1
+    after = est.state(2.0)
+    assert np.allclose(before.q, after.q, atol=1e-3)
+
+
+def test_state_in_the_past_comes_from_the_checkpoints(obj, truth):
+    samples, obs = _measured(obj, truth, 3.0)
+    est = ObjectEstimator(obj, obs.estimator.cfg)
+    _feed(est, samples)
+    k = 2800  # 0.2 s in the past, inside the history
+    st = est.state(float(truth.t[k]))
+    assert abs(st.q[4] - truth.y[k, 4]) < math.radians(0.3)
+    assert abs(st.qd[4] - truth.y[k, 9]) < math.radians(3.0)
+
+
+def _restart_errors(obj, truth, helpers, mode: str, t_restart: float, fresh: bool):
+    def hook(obs, t):
+        if abs(t - t_restart) < 5e-4:
+            if fresh:
+                obs.estimator = ObjectEstimator(obj, obs.estimator.cfg)
+            else:
+                obs.estimator.reset()
+    run = helpers["run"](obj, truth, mode, seed=2, dropout=None, every=5, hook=hook)
+    return run
+
+
+def test_restart_mid_walk_reconverges_within_one_step(obj, truth, helpers):
+    """After a restart at 6 s (mid-walk, rocking at full speed) the estimate is back within
+    the accuracy targets before the next end of step."""
+    t_r = 6.0
+    next_end = min(e["t"] for e in truth.events if e["kind"] == "end" and e["t"] > t_r)
+    step = np.diff([e["t"] for e in truth.events if e["kind"] == "end"]).mean()
+    assert next_end - t_r < step
+    for mode, fresh in (("fused", False), ("fused", True), ("mocap_only", False),
+                        ("imu_only", False)):
+        run = _restart_errors(obj, truth, helpers, mode, t_r, fresh)
+        for k, st in zip(run.k, run.states, strict=True):
+            t = float(truth.t[k])
+            if t < t_r + 0.2 or t > t_r + step:
+                continue
+            y = truth.y[k]
+            assert st.valid, (mode, t)
+            tol_phi = 0.5 if mode != "imu_only" else 1.0
+            assert abs(st.q[4] - y[4]) < math.radians(tol_phi), (mode, t)
+            assert abs(st.qd[4] - y[9]) < math.radians(5.0), (mode, t)
+            g = kinematics.points(obj, y[:5])["G"]
+            assert np.hypot(*(st.G[:2] - g[:2])) < 0.02, (mode, t)
+        assert run.obs.estimator.counters["init"] == 1 + (0 if fresh else 1)
+        # it kept finding the step events after the restart
+        evs = [e for e in run.obs.estimator.events if e["t"] > t_r + step]
+        assert len(evs) >= 4
