@@ -8,7 +8,9 @@ Figures (each measured after warming up the JIT, in one process):
 - batch_object_steps_per_s: N = 1000 objects stepped together by `dae.rk4_batch` (target >= 1e6;
   numba threads as configured, `numba_threads` says how many);
 - numpy_realtime_factor and speedup_vs_numpy: a plain numpy RK4 on `dae.solve_dense` (a dense
-  9x9 solve per stage, no compiled code) for a few hundred steps, as the baseline.
+  9x9 solve per stage, no compiled code) for a few hundred steps, as the baseline;
+- the same figures per CPU-second of this process (`..._per_cpu_s`), and the load average: on a
+  machine shared with other jobs the wall figures drop, the CPU ones much less.
 
     python bench/dae.py --json [--seconds 20] [--batch 1000]
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -35,13 +38,22 @@ from dynamics.period import release_state  # noqa: E402
 DT = 1e-3
 
 
-def _best(fn, repeats: int = 3) -> float:
-    """Smallest wall time of `repeats` calls (the machine is shared)."""
+CPU: dict[str, float] = {}   # smallest process CPU time of the last `_best` per label
+
+
+def _best(fn, repeats: int = 3, label: str = "") -> float:
+    """Smallest wall time of `repeats` calls (the machine is shared); the smallest CPU time of
+    the process (all threads) goes to CPU[label]."""
     best = math.inf
+    cpu = math.inf
     for _ in range(repeats):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         fn()
         best = min(best, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    if label:
+        CPU[label] = cpu
     return best
 
 
@@ -61,7 +73,7 @@ def single(seconds: float) -> tuple[float, float]:
     def driver() -> None:
         integrate.run_fixed(obj, y0, DT, n)
 
-    return seconds / _best(kernel), seconds / _best(driver)
+    return seconds / _best(kernel, label="single"), seconds / _best(driver)
 
 
 def batch(n_obj: int, n_steps: int) -> float:
@@ -78,7 +90,7 @@ def batch(n_obj: int, n_steps: int) -> float:
         R[i] = integrate.held_ref(obj, y)
     cs = np.zeros(n_obj)
     dae.rk4_batch(Y.copy(), P, R, cs, DT, 2)   # warm up
-    wall = _best(lambda: dae.rk4_batch(Y.copy(), P, R, cs, DT, n_steps))
+    wall = _best(lambda: dae.rk4_batch(Y.copy(), P, R, cs, DT, n_steps), label="batch")
     return n_obj * n_steps / wall
 
 
@@ -126,6 +138,10 @@ def main() -> int:
         "numpy_realtime_factor": rt_np,
         "speedup_vs_numpy": rt / rt_np,
         "numba_threads": numba.get_num_threads(),
+        # per CPU-second figures: what a dedicated core would give on a loaded, shared machine
+        "realtime_factor_1khz_per_cpu_s": a.seconds / CPU["single"],
+        "batch_object_steps_per_cpu_s": a.batch * a.batch_steps / CPU["batch"],
+        "load_average_1min": os.getloadavg()[0],
         "batch_objects": a.batch,
         "targets": {"realtime_factor_1khz": 100.0, "batch_object_steps_per_s": 1e6},
     }
