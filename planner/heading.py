@@ -7,7 +7,7 @@ of one side by (1 - |s|); the energy controller makes up for the difference on t
 
 Guidance modes, each giving a desired heading every step from the position of the control point's
 foot C' (beyond the paper, whose long runs were steered by hand):
-- heading: hold a heading along the line through where it was commanded (cross-track feedback);
+- heading: hold a heading;
 - waypoint: head for a point, done within a tolerance;
 - circle: follow a circle (centre, radius, direction) with radial-error feedback.
 """
@@ -53,6 +53,7 @@ class HeadingController:
                  lookahead: float = 0.25, sign: int = 1, integral_gain: float = 0.0) -> None:
         self.gain = gain
         self.integral_gain = integral_gain
+        self.integral_band = math.radians(5.0)
         self._sum = 0.0
         self.rate_gain = rate_gain
         self.steer_max = steer_max
@@ -74,11 +75,7 @@ class HeadingController:
             return None
         x, y = float(pos[0]), float(pos[1])
         if g.mode == "heading":
-            # line through origin along heading; correct the cross-track error over a lookahead
-            d = np.array([math.cos(g.heading), math.sin(g.heading)])
-            n = np.array([-d[1], d[0]])
-            cross = float((np.array([x, y]) - np.array(g.origin)) @ n)
-            return wrap(g.heading - math.atan2(cross, 4.0 * self.lookahead))
+            return g.heading
         if g.mode == "waypoint":
             dx, dy = g.target[0] - x, g.target[1] - y
             if math.hypot(dx, dy) <= g.tolerance:
@@ -110,9 +107,11 @@ class HeadingController:
         s_pd = self.gain * err + self.rate_gain * de
         s_try = self._sum + err
         s = self.sign * (s_pd + self.integral_gain * s_try)
-        # anti-windup: integrate only while the steer is not saturated (or it unwinds)
-        if abs(s) < self.steer_max or abs(s_pd + self.integral_gain * s_try) < abs(
-                s_pd + self.integral_gain * self._sum):
+        # anti-windup: integrate only near the heading (a large turn is the P and D terms'
+        # job) and while the steer is not saturated (or when the sum unwinds)
+        if abs(err) < self.integral_band and (
+                abs(s) < self.steer_max or abs(s_pd + self.integral_gain * s_try) < abs(
+                s_pd + self.integral_gain * self._sum)):
             self._sum = s_try
         s = self.sign * (s_pd + self.integral_gain * self._sum)
         return float(np.clip(s, -self.steer_max, self.steer_max)), err

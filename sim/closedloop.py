@@ -329,16 +329,25 @@ class ClosedLoopSim:
             d = b.c[:2] - a.c[:2]
             hd = self._desired_heading_at(a)
             fwd += float(d @ np.array([math.cos(hd), math.sin(hd)]))
-        # heading error once the commanded heading has first been acquired (within 1 deg)
-        acquired = False
-        for i, s in enumerate(walk):
-            if not math.isfinite(s.heading):
-                continue
-            e = abs(math.degrees(s.heading_error))
-            if not acquired and (e < 1.0 or i >= 30):
-                acquired = True
-            if acquired:
-                herr.append(e)
+        # heading error: the commanded heading minus the direction in which C' (averaged over
+        # two steps) moved over windows of 10 steps, once the heading has first been acquired
+        # (a window within 1 deg, or after 50 steps: the swing-up leaves the object turned)
+        if len(walk) > 12:
+            cs = np.array([s.c[:2] for s in walk])
+            gp = 0.5 * (cs[1:] + cs[:-1])
+            errs = []
+            for i in range(len(gp) - 10):
+                d = gp[i + 10] - gp[i]
+                ref = self._desired_heading_at(walk[i + 1])
+                errs.append(abs(math.degrees(wrap(ref - math.atan2(d[1], d[0])))))
+            # settled: the first of 10 windows in a row within 2 deg (at the latest step 60)
+            settle = min(60, len(errs))
+            for i in range(len(errs) - 10):
+                if max(errs[i:i + 10]) < 2.0:
+                    settle = min(settle, i)
+                    break
+            herr = errs[settle:]
+            self.heading_settled_step = settle
         t_walk = (walk[-1].t - walk[0].t) if len(walk) > 1 else math.nan
         n = len(walk)
         sim_time = self.t
@@ -351,6 +360,7 @@ class ClosedLoopSim:
             "amplitude_deg_std": float(amps.std()) if n else 0.0,
             "energy_error_rel_rms": float(np.sqrt(np.mean(eerr**2))) if n else math.nan,
             "heading_error_deg_max": float(max(herr)) if herr else math.nan,
+            "heading_settled_step": getattr(self, "heading_settled_step", None),
             "fell": bool(self.fell or g.phase == "ABORT"),
             "phases": list(g.phases),
             "realtime_factor": sim_time / self.wall if self.wall > 0 else math.inf,

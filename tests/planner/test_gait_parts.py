@@ -74,7 +74,7 @@ def test_trajectory_superposition_fold_and_halt():
 
 
 # ---------------------------------------------------------------- events
-def _rocking(t, amp=math.radians(40), period=1.6):
+def _rocking(t, amp=0.6981317, period=1.6):  # 40 deg
     w = 2 * math.pi / period
     return amp * math.sin(w * t), amp * w * math.cos(w * t)
 
@@ -217,7 +217,7 @@ def test_guidance_headings():
     # outside: turns inward
     assert hc.desired_heading(np.array([0.8, 0.0])) > math.pi / 2
     hc.set(Guidance("heading", heading=0.3, origin=(0.0, 0.0)))
-    assert hc.desired_heading(np.array([5.0, 5.0 * math.tan(0.3)])) == pytest.approx(0.3)
+    assert hc.desired_heading(np.array([5.0, -2.0])) == pytest.approx(0.3)
     s, e = hc.steer(0.2, 0.3)
     assert e == pytest.approx(0.1) and s > 0
     assert wrap(3 * math.pi) == pytest.approx(math.pi)
