@@ -1,0 +1,1 @@
+"""The pymunk planar surrogate of the lateral rocking plane (Fig. 6a)."""
