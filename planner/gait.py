@@ -75,7 +75,7 @@ class GaitConfig:
     tip_time: float = 3.0             # tip-forward duration (s)
     raise_time: float = 3.0           # raise-upright duration (s)
     swingup_tolerance: float = 0.1    # WALK once E >= (1 - tol) E_d
-    stop_amplitude: float = 4.0       # RAISE once the amplitude is below (deg)
+    stop_amplitude: float = 2.5       # RAISE once the amplitude is below (deg)
     heading_gain: float = 2.5         # steer per rad of heading error
     heading_rate_gain: float = 4.0    # steer per rad of heading error change per step
     heading_integral_gain: float = 0.1  # steer per rad-step of summed heading error

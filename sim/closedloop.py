@@ -30,7 +30,7 @@ from dynamics.energy import (
 from dynamics.kinematics import configuration, consistent_velocity, points
 from dynamics.object import ObjectModel
 from dynamics.state import ObjectState
-from planner.gait import Gait, GaitConfig
+from planner.gait import CSample, Gait, GaitConfig
 from planner.heading import heading_of, wrap
 from sim.robot_model import RobotModel
 
@@ -106,6 +106,7 @@ class SimConfig:
     dt: float = 1e-3             # DAE step (1 kHz)
     chunk: int = 10              # DAE steps per planner update (state rate 1 / (chunk dt))
     record_every: int = 1        # keep every n-th chunk in the time series
+    alloc_every: int = 5         # robot targets / cable tensions every n-th chunk (20 Hz)
 
     def validate(self) -> None:
         if self.setting not in SETTINGS:
@@ -188,14 +189,32 @@ class ClosedLoopSim:
         self.c = points(obj, q)["C"]
         self.observer = observer or truth_observer(obj, self.scfg.noise, self.scfg.seed)
         self.gait = Gait(obj, self.gcfg, self.c)
-        if self.scfg.setting in CAGING:
-            self.team = _LocalCaging()
-        else:
-            raise ValueError(
-                f"setting '{self.scfg.setting}' needs planner.allocation (cables), "
-                "not available in the closed-loop simulation yet")
+        self.team = None
+        self._alloc = None
+        try:
+            from planner import allocation
+            self._alloc = allocation
+            self.team = allocation.team_for_setting(self.scfg.setting, obj,
+                                                    math.radians(self.gcfg.nutation))
+        except ImportError:  # pragma: no cover - before the cables module landed
+            if self.scfg.setting not in CAGING:
+                raise ValueError(
+                    f"setting '{self.scfg.setting}' needs planner.allocation") from None
+            self._local = _LocalCaging()
+        except ValueError as e:
+            raise ValueError(f"{self.scfg.setting}: {e}") from None
         lat = self.scfg.latency_ms * 1e-3
-        self.robots = [RobotModel(p, self.scfg.lag, lat) for p in self.team.robot_targets(self.c)]
+        # the robots hold C as a rigid formation (caging: C = robot + offset; cables: the
+        # anchors of the allocation around C), so one first-order lag with latency models how
+        # C follows its target; each robot's target, the cable tensions and slack come from
+        # planner.allocation at the state rate
+        self.robots = [RobotModel(self.c, self.scfg.lag, lat)]
+        self.robot_targets: list = []
+        self.slack_chunks = 0
+        self.tension_max = 0.0
+        self.alloc_errors = 0
+        self.alloc_calls = 0
+        self._chunks = 0
         self.latency = lat
         self._refs = np.empty((self.scfg.chunk, 3, 6))
         self.fell = False
@@ -214,8 +233,10 @@ class ClosedLoopSim:
         ts = self.t + h * np.arange(2 * n + 1) - self.latency
         r, rd, _ = self.gait.traj.eval_many(ts)
         rob = self.robots[0]
-        p, v, a = rob.track(r - self.team.offset, rd, h)
-        cp = p + self.team.offset
+        cp, v, a = rob.track(r, rd, h)
+        self._chunks += 1
+        if self._alloc is not None and self._chunks % s.alloc_every == 0:
+            self._allocate(state, cp[0], v[0])
         refs = self._refs
         for j in range(3):
             sl = slice(j, j + 2 * n, 2)
@@ -232,6 +253,30 @@ class ClosedLoopSim:
             self.fell = True
             self.fall_reason = (f"object fell (nutation {math.degrees(self.y[3]):.1f} deg, "
                                 f"spin {math.degrees(self.y[4]):.1f} deg)")
+
+    def _allocate(self, state: ObjectState, c: np.ndarray, v: np.ndarray) -> None:
+        """Per-robot targets for C where the robots hold it now, with the force the object
+        needs at C (from the DAE multipliers); tracks the cable tensions and slack."""
+        al = self._alloc
+        ref = self._refs[-1, 2] if self.t > 0 else np.array([c[0], c[1], 0, 0, 0, 0.0])
+        _, lam = dae.accelerations(self.y, self.p, np.ascontiguousarray(ref), np.zeros(3),
+                                   self.c_spin, 0.0)
+        q, qd = self.y[:5], self.y[5:]
+        P = points(self.obj, q)
+        cz = np.array([c[0], c[1], P["C"][2]])
+        try:
+            F = al.force_at_c(self.obj, q, qd, lam)
+            tg = al.allocate(self.team, CSample(self.t, cz, np.array([v[0], v[1], 0.0]),
+                                                np.zeros(3)),
+                             F, al.heading_from_psi(float(q[2])), g_point=P["G"])
+        except ValueError:
+            self.alloc_errors += 1
+            return
+        self.robot_targets = tg
+        self.alloc_calls += 1
+        if any(getattr(t, "slack", False) for t in tg):
+            self.slack_chunks += 1
+        self.tension_max = max(self.tension_max, max(t.tension_n for t in tg))
 
     def _record(self) -> None:
         self._rec["t"].append(self.t)
@@ -366,6 +411,11 @@ class ClosedLoopSim:
             "realtime_factor": sim_time / self.wall if self.wall > 0 else math.inf,
             "reasons": list(g.reasons) + ([self.fall_reason] if self.fall_reason else []),
             "c_spin": self.c_spin,
+            "setting": self.scfg.setting,
+            "robots": len(self.team.robots) if self.team is not None else 1,
+            "slack_fraction": self.slack_chunks / max(1, self.alloc_calls),
+            "tension_max_n": self.tension_max,
+            "allocation_errors": self.alloc_errors,
             "sim_time_s": sim_time,
             "final_phase": g.phase,
             "energy_desired_j": ed,

@@ -61,14 +61,10 @@ def _check(args) -> None:
 def simulate(args, show_progress: bool = True):
     """Run one closed-loop simulation from parsed arguments; returns (sim, result)."""
     from planner.gait import GaitConfig
-    from sim.closedloop import CABLES, ClosedLoopSim, SimConfig
+    from sim.closedloop import ClosedLoopSim, SimConfig
 
     _check(args)
     obj = load_object_arg(args.object)
-    if args.setting in CABLES:
-        raise CliError(f"setting '{args.setting}' is not wired into the closed-loop simulation "
-                       "yet (cable allocation pending); use single-arm-caging or "
-                       "single-quad-caging")
     try:
         gcfg = GaitConfig(nutation=args.nutation, amplitude=args.amplitude, loss_guess=args.loss,
                           tilt_mode=args.tilt_mode, tilt_time=args.tilt_time,
@@ -97,7 +93,8 @@ def run(args) -> int:
     s = res.summary
     out = {k: s[k] for k in KEYS}
     for k in ("waypoint_miss_m", "circle_radius_error_m_rms", "circle_radius_error_m_max",
-              "circle_turn_deg", "reasons", "c_spin"):
+              "circle_turn_deg", "reasons", "c_spin", "heading_settled_step", "robots",
+              "slack_fraction", "tension_max_n", "waypoint_reached"):
         if k in s:
             out[k] = s[k]
     if args.plots:

@@ -47,10 +47,11 @@ def test_upright_to_walking_to_upright(obj, nutation):
     assert out["energy_error_rel_rms"] < 0.1
     if obj == "large-steel":
         assert abs(amp_set - 40.0) < 1.5 and not s.gait.reasons
-    # back upright and at rest
+    # back upright with the rocking taken out (near upright the spin is nearly free, so the
+    # residual energy, not the spin angle, says the object is at rest)
     y = res.y[-1]
     assert math.degrees(y[3]) == pytest.approx(GaitConfig().upright, abs=1.0)
-    assert abs(math.degrees(y[4])) < 3.0
+    assert res.energy_osc[-1] < 0.02 * s.gait.e_desired
     # it moved: C' ends away from where it started
     assert np.hypot(*(res.c[-1, :2] - res.c[0, :2])) > 0.005
 
