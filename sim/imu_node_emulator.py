@@ -7,8 +7,8 @@ Truth: the 3D DAE (`dynamics.dae.rk4_run` at 1 kHz): free rocking with C held (`
 or the scripted rock-and-walk of `sim.sensors.scripted_walk` (`walk`). Sensor: the shared
 BNO055-class `sim.sensors.ImuModel` (noise, bias and bias walk, orientation error, rate,
 latency). Node firmware: a sequence counter, ST_BOOT after a reset, a node clock with offset and
-drift, quantisation and packing exactly as firmware_bridge/imu_node (Python encoder on the
-DBC; the C library packs the same bytes on the shared vectors). Faults injected on the wire:
+drift, quantisation and packing exactly as firmware_bridge/imu_node: the Python encoder on the
+DBC, or (`--firmware c`) the node's C library itself through ctypes. Faults injected on the wire:
 frame loss, random garbage frames, wrong IDs, truncated frames, sender resets, bus-off (error
 frames, socketcand only).
 
@@ -86,6 +86,7 @@ class EmulatorConfig:
     duration_s: float | None = None
     realtime: bool = True
     ideal_sensor: bool = False       # no noise/bias/latency (protocol tests)
+    firmware: str = "python"         # python (encoder on the DBC) | c (imu_node.c via ctypes)
     faults: Faults = field(default_factory=Faults)
 
     def __post_init__(self) -> None:
@@ -98,6 +99,8 @@ class EmulatorConfig:
                              f"got {self.rate_hz}")
         if not 0 <= self.node_id < 16:
             raise ValueError(f"node_id must be 0..15, got {self.node_id}")
+        if self.firmware not in ("python", "c"):
+            raise ValueError(f"firmware must be 'python' or 'c', got {self.firmware!r}")
 
 
 DT = 0.001
@@ -165,6 +168,11 @@ class NodeFirmware:
         self.seq = 0
         self.boot_left = BOOT_SAMPLES
         self.t_boot = -cfg.clock_offset_s   # sim time at which the node clock read 0
+        self.c_lib = None
+        if cfg.firmware == "c":
+            from firmware_bridge.can_cfirmware import CFirmware
+
+            self.c_lib = CFirmware()
 
     def reset(self, t_sim: float) -> None:
         """A sender reset: counter restarts at 0, clock restarts, ST_BOOT for 16 samples."""
@@ -181,9 +189,16 @@ class NodeFirmware:
         if self.boot_left:
             status |= ST_BOOT
             self.boot_left -= 1
-        raw = raw_from_si(self.seq, self.t_us(float(sample.t)), sample.quat, sample.gyro,
-                          sample.accel, temp_c, status, 0xFF)
+        args = (self.seq, self.t_us(float(sample.t)), [float(v) for v in sample.quat],
+                [float(v) for v in sample.gyro], [float(v) for v in sample.accel], temp_c,
+                status, 0xFF)
         self.seq = (self.seq + 1) & 0xFF
+        if self.c_lib is not None:      # the node's own C code packs the frames
+            cs, raw = self.c_lib.sample(*args)
+            if self.cfg.fd:
+                return raw, [self.c_lib.pack_fd(cs, self.cfg.node_id)]
+            return raw, self.c_lib.pack(cs, self.cfg.node_id)
+        raw = raw_from_si(*args)
         if self.cfg.fd:
             frames = [self.codec.encode_fd(raw, self.cfg.node_id)]
         else:
@@ -344,6 +359,8 @@ def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentP
     p.add_argument("--clock-offset", type=float, default=0.0, help="node clock offset, s")
     p.add_argument("--drift-ppm", type=float, default=0.0)
     p.add_argument("--ideal", action="store_true", help="no sensor noise, bias or latency")
+    p.add_argument("--firmware", choices=("python", "c"), default="python", help="who packs "
+                   "the frames: the Python encoder on the DBC or the node's C library (ctypes)")
     p.add_argument("--loss", type=float, default=0.0, help="frame loss probability")
     p.add_argument("--garbage", type=float, default=0.0, help="random frames per sample")
     p.add_argument("--wrong-id", type=float, default=0.0, help="wrong-ID frames per sample")
@@ -365,6 +382,7 @@ def config_from_args(a: argparse.Namespace) -> EmulatorConfig:
         object=a.object, truth=a.truth, nutation_deg=a.nutation, amplitude_deg=a.amplitude,
         rate_hz=a.rate, node_id=a.node_id, fd=a.fd, seed=a.seed, clock_offset_s=a.clock_offset,
         drift_ppm=a.drift_ppm, duration_s=a.duration, ideal_sensor=a.ideal,
+        firmware=a.firmware,
         faults=Faults(loss=a.loss, garbage=a.garbage, wrong_id=a.wrong_id, truncate=a.truncate,
                       reset_every_s=a.reset_every, reset_at_s=a.reset_at,
                       bus_off_at_s=a.bus_off_at))

@@ -3,7 +3,7 @@ CC ?= gcc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror -pedantic -ffp-contract=off
 BUILD := build
 
-.PHONY: test test-asan lib clean
+.PHONY: test test-asan lib shared clean
 
 test: $(BUILD)/test_imu_node
 	./$(BUILD)/test_imu_node vectors.json
@@ -16,6 +16,13 @@ test-asan: imu_node.c imu_node.h test_imu_node.c
 	./$(BUILD)/test_imu_node_asan vectors.json
 
 lib: $(BUILD)/libimu_node.a
+
+# for the emulator (ctypes): the same code the node runs
+shared: $(BUILD)/libimu_node.so
+
+$(BUILD)/libimu_node.so: imu_node.c imu_node.h
+	@mkdir -p $(BUILD)
+	$(CC) $(CFLAGS) -fPIC -shared -o $@ imu_node.c -lm
 
 $(BUILD)/test_imu_node: imu_node.c imu_node.h test_imu_node.c
 	@mkdir -p $(BUILD)

@@ -50,4 +50,7 @@ def test_service_publishes_imu_messages_from_can() -> None:
     t = np.array([m.t_meas for m in got])
     assert np.all(np.diff(t) > 0) and abs(t[-1] - time.monotonic()) < 5.0
     c = health[-1].counters
-    assert c["can_samples"] == len(got) and c["can_gaps"] > 0 and c["can_crc"] == 0
+    # the bus drops rather than blocks under load (CongestionControl.DROP), and samples still
+    # queued at the stop are not published
+    assert 0.8 * c["can_samples"] <= len(got) <= c["can_samples"]
+    assert c["can_gaps"] > 0 and c["can_crc"] == 0
