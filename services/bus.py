@@ -97,20 +97,18 @@ class Bus:
             log.warning("dropped a malformed message on %s: %s", key, err)
 
     # --- publish ------------------------------------------------------------------------------
-    def put(self, key: str, msg: Msg) -> None:
-        """Publish a typed message (encoded once, validated as finite)."""
-        pub = self._pubs.get(key)
-        if pub is None:
-            pub = self._pubs[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.DROP)
-        pub.put(encode(msg))
-        self.count("msgs_out")
+    def put(self, key: str, msg: Msg, block: bool = False) -> None:
+        """Publish a typed message (encoded once, validated as finite). State streams drop
+        under congestion (fresh data beats old data; express: no batching delay); block=True
+        for streams that must not lose a message."""
+        self.put_raw(key, encode(msg), block)
 
     def put_raw(self, key: str, data: bytes, block: bool = False) -> None:
         pub = self._pubs.get(key)
         if pub is None:
             cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-            pub = self._pubs[key] = self.session.declare_publisher(key, congestion_control=cc)
+            pub = self._pubs[key] = self.session.declare_publisher(key, congestion_control=cc,
+                                                                   express=not block)
         pub.put(data)
         self.count("msgs_out")
 
@@ -163,6 +161,15 @@ class Bus:
             if rep.ok is not None:
                 out.append(str(rep.ok.key_expr).rsplit("/", 1)[-1])
         return sorted(out)
+
+    def undeclare_all(self) -> None:
+        """Stop receiving (subscribers, queryables, tokens), keep publishing."""
+        for h in self._handles:
+            try:
+                h.undeclare()
+            except Exception:  # noqa: BLE001 - closing: nothing useful to do
+                pass
+        self._handles.clear()
 
     def close(self) -> None:
         for h in self._handles:

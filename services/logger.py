@@ -70,7 +70,9 @@ class LoggerService(ServiceBase):
         self.extra_counters["logged"] = self.log_file.count
 
     def teardown(self) -> None:
-        while True:  # what is still queued
+        self.bus.undeclare_all()  # nothing new arrives, then write what is still queued
+        time.sleep(0.05)
+        while True:
             try:
                 key, item = self.queue.get_nowait()
             except Exception:  # noqa: BLE001 - queue.Empty

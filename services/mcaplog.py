@@ -76,6 +76,10 @@ class McapLog:
 
     def write_bus(self, key: str, data: bytes, log_time_ns: int) -> None:
         """A wire message of the bus, untouched, on the channel of its key."""
+        cid = self._channels.get(key)
+        if cid is not None:
+            self._add(cid, data, log_time_ns)
+            return
         t = type_for_key(key)
         if t is None:
             cid = self._channel(key, "rw.Raw", RAW_SCHEMA, "json")

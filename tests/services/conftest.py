@@ -47,3 +47,50 @@ def _wait_for(pred, timeout: float = 5.0, step: float = 0.02) -> bool:
 def wait_for():
     """wait_for(pred, timeout) -> whether pred() became true in time."""
     return _wait_for
+
+
+def _write_deployment(tmp_path, router: str, services: str, gait: str = "") -> str:
+    text = f"""
+[deployment]
+name = "test"
+setting = "single-arm-caging"
+object = "large-steel"
+[bus]
+router = "{router}"
+[gait]
+{gait}
+{services}
+"""
+    p = tmp_path / "deployment.toml"
+    p.write_text(text)
+    return str(p)
+
+
+@pytest.fixture
+def deployment(tmp_path):
+    """deployment(router, services_toml) -> path of a deployment file in tmp_path."""
+    return lambda router, services, gait="": _write_deployment(tmp_path, router, services, gait)
+
+
+@pytest.fixture
+def service_proc(tmp_path):
+    """Start `rockwalk service NAME --config CFG` as a real process; all killed at the end."""
+    import os
+    import subprocess
+    import sys
+
+    procs = []
+
+    def start(name: str, config: str, env: dict | None = None):
+        e = {**os.environ, "RW_RUN_DIR": str(tmp_path), **(env or {})}
+        p = subprocess.Popen([sys.executable, "-m", "cli.main", "service", name, "--config",
+                              config], env=e, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             text=True)
+        procs.append(p)
+        return p
+
+    yield start
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait()
