@@ -116,7 +116,7 @@ class BridgeConfig:
 COUNTERS = ("frames", "samples", "foreign_id", "bad_length", "crc", "group_crc", "incomplete",
             "duplicate", "wrong_node", "remote", "gaps", "samples_missed", "sender_resets",
             "stale", "bus_off", "error_frames", "bus_errors", "reopens", "open_failures",
-            "bad_quat", "late")
+            "bad_quat", "late", "out_of_order")
 
 
 class SampleAssembler:
@@ -182,9 +182,10 @@ class SampleAssembler:
             self.counters[e.reason] += 1
             return None
 
-    def _complete(self, frames: dict[int, DecodedFrame], t_rx: float) -> ImuSample:
+    def _complete(self, frames: dict[int, DecodedFrame], t_rx: float) -> ImuSample | None:
         raw: RawSample = self.codec.sample_from_frames(frames)
-        self._track(raw, t_rx)
+        if not self._track(raw):
+            return None
         si = raw.si()
         q = si["quat"]
         n = float(np.linalg.norm(q))
@@ -203,16 +204,24 @@ class SampleAssembler:
                          status=raw.status, seq=raw.seq, calib=raw.calib,
                          node_id=self.cfg.node_id, t_node=t_node, t_rx=t_rx, t_us=raw.t_us)
 
-    def _track(self, raw: RawSample, t_rx: float) -> None:
-        """Unwrap the node clock, count gaps, detect a sender reset."""
+    def _track(self, raw: RawSample) -> bool:
+        """Unwrap the node clock, count gaps, detect a sender reset; False for a sample to drop
+        (the same sample again, or an older one arriving late without a reset)."""
         boot = bool(raw.status & ST_BOOT)
         if self._last_t_us is None:
             self._last_t_us, self._last_seq, self._last_boot = raw.t_us, raw.seq, boot
             self._t_node_base = raw.t_us * 1e-6
-            return
+            return True
         d_us = (raw.t_us - self._last_t_us) & 0xFFFFFFFF
+        if d_us == 0 and raw.seq == self._last_seq:
+            self.counters["duplicate"] += 1
+            return False
         backwards = d_us >= 0x80000000
-        if backwards or (boot and not self._last_boot):
+        boot_edge = boot and not self._last_boot
+        if backwards and not boot_edge and (0x100000000 - d_us) < 1_000_000:
+            self.counters["out_of_order"] += 1    # < 1 s back and no new boot: not a reset
+            return False
+        if backwards or boot_edge:
             self.counters["sender_resets"] += 1
             self.epoch += 1
             self._offset = None
@@ -227,6 +236,7 @@ class SampleAssembler:
                 self.counters["gaps"] += 1
                 self.counters["samples_missed"] += missed
         self._last_t_us, self._last_seq, self._last_boot = raw.t_us, raw.seq, boot
+        return True
 
     def _offset_update(self, t_node: float, t_rx: float) -> float:
         o = t_rx - t_node
