@@ -92,6 +92,7 @@ class Team:
     tilt: float = 0.0
     heading: float = math.pi / 2
     last_directions: np.ndarray | None = None
+    nominal_tilt: float | None = None
 
     @property
     def cable(self) -> bool:
@@ -255,14 +256,56 @@ def solve(team: Team, c: np.ndarray, force: np.ndarray, heading: float,
     return c + team.lengths[:, None] * U, sol
 
 
+def retilt(team: Team, c: np.ndarray, force: np.ndarray, heading: float,
+           g_point: np.ndarray | None = None) -> bool:
+    """Re-orient the formation when its tilt cannot deliver the force: back to the nominal
+    tilt (least internal force at rest) if that works, else the feasible tilt nearest to the
+    current one. Needed where the point-mass object would stand up by itself (small nutation,
+    CM behind G: a V tilted backward cannot push C forward, one tilted forward pulls it).
+    Returns whether the tilt changed."""
+    if len(team.robots) < 2:
+        return False
+    if team.nominal_tilt is None:
+        team.nominal_tilt = team.tilt
+    c = np.asarray(c, float).reshape(3)
+    gh = _g_hat(team, c, heading, g_point)
+    lo = [r.t_min for r in team.robots]
+    hi = [r.t_max for r in team.robots]
+    n, ang = len(team.robots), math.radians(team.angle_deg or 0.0)
+
+    def ok(tl: float) -> bool:
+        U = cables.cable_directions(n, ang, tl, heading)
+        if np.min(U[:, 2]) < math.sin(team.min_elevation) - 1e-9:
+            return False
+        return cables.solve_tensions(U, force, gh, lo, hi, team.max_lift).feasible
+
+    if ok(team.tilt):
+        if team.tilt != team.nominal_tilt and ok(team.nominal_tilt):
+            team.tilt = team.nominal_tilt
+            return True
+        return False
+    if ok(team.nominal_tilt):
+        team.tilt = team.nominal_tilt
+        return True
+    grid = np.linspace(-math.radians(80.0), math.radians(80.0), 161)
+    feas = [float(t) for t in grid if ok(float(t))]
+    if not feas:
+        return False
+    team.tilt = min(feas, key=lambda t: abs(t - team.tilt))
+    return True
+
+
 def allocate(team: Team, c, force: np.ndarray, heading: float,
-             g_point: np.ndarray | None = None, strict: bool = False) -> list[RobotTarget]:
+             g_point: np.ndarray | None = None, strict: bool = False,
+             adapt_tilt: bool = False) -> list[RobotTarget]:
     """One target per robot for the C sample `c` (planner.gait.CSample: position, velocity)
     and the force the object needs at C (force_at_c). `heading`: angle of the lean direction
     x_g (heading_from_psi). `g_point`: the contact point G if known (exact GC direction;
     otherwise from the height of C). The formation translates with C, so every robot gets C's
     velocity as feed-forward. strict=True raises CableError when the tensions leave
-    [t_min, t_max]; otherwise such cables are flagged `slack` (positions stay the formation's)."""
+    [t_min, t_max]; otherwise such cables are flagged `slack` (positions stay the formation's).
+    adapt_tilt=True re-orients the formation first when it cannot deliver the force (retilt);
+    the robots then swing around C, so it suits the tip-forward and raise phases."""
     pos = np.asarray(c.position, float).reshape(3)
     vel = np.asarray(c.velocity, float).reshape(3)
     if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
@@ -274,6 +317,8 @@ def allocate(team: Team, c, force: np.ndarray, heading: float,
         fh = F - (F[2] / gh[2]) * gh if abs(gh[2]) > 1e-9 else F
         return [RobotTarget(r.id, pos - r.offset, vel.copy(), float(np.linalg.norm(fh)))
                 for r in team.robots]
+    if adapt_tilt:
+        retilt(team, pos, F, heading, g_point)
     anchors, sol = solve(team, pos, F, heading, g_point)
     team.last_directions = (anchors - pos) / team.lengths[:, None]
     if strict and not sol.feasible:

@@ -279,3 +279,21 @@ def test_bad_input_errors_say_why():
         team_for_setting("dual-quad-cable", OBJ, math.radians(55), angle_deg=175)
     with pytest.raises(CableError, match="finite"):
         allocate(team, sample([np.nan, 0, 1]), F, 0.0)
+
+
+def test_adapt_tilt_holds_the_object_where_it_would_stand_up():
+    # below ~35 deg the point-mass large-steel stands up by itself: a V tilted backward cannot
+    # push C forward; re-tilting the formation forward pulls it instead, and the formation
+    # returns to its nominal tilt once that works again
+    team = team_for_setting("dual-arm-cable", OBJ, math.radians(46.4), angle_deg=76.8)
+    nominal = team.tilt
+    for nut in (10.0, 20.0, 30.0, 46.4):
+        F, C, G = static_force(OBJ, math.radians(nut))
+        fresh = team_for_setting("dual-arm-cable", OBJ, math.radians(46.4), angle_deg=76.8)
+        fixed = allocate(fresh, sample(C), F, heading_from_psi(0.0), g_point=G)
+        assert any(t.slack for t in fixed) == (nut < 35.0)
+        tg = allocate(team, sample(C), F, heading_from_psi(0.0), g_point=G, strict=True,
+                      adapt_tilt=True)
+        assert not any(t.slack for t in tg)
+        assert (team.tilt > 0) == (nut < 35.0)
+    assert team.tilt == nominal
