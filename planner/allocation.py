@@ -357,3 +357,36 @@ def c_from_robots(team: Team, positions: list[np.ndarray], c_hint: np.ndarray | 
             U = team.directions(team.heading)
         c_hint = (P - L[:, None] * U).mean(axis=0)
     return cables.locate_c(P, L, np.asarray(c_hint, float))
+
+
+@dataclass
+class RobotMeasurement:
+    """What a robot reports that reveals its cable's tension: a quadrotor its thrust's vertical
+    component (N), mass (kg) and vertical acceleration; an arm the force on its tool (N, world
+    frame, payload compensated). Fields a robot does not have stay None."""
+
+    thrust_z: float | None = None
+    mass: float | None = None
+    accel_z: float = 0.0
+    tool_force: np.ndarray | None = None
+
+
+def measured_tensions(team: Team, positions: list[np.ndarray], c: np.ndarray,
+                      measurements: list[RobotMeasurement | None]) -> list[float | None]:
+    """Per robot, the cable tension estimated from its own measurement (None where it has none:
+    caging robots, or no data); the slack test of c_from_robots is the geometric one."""
+    if len(measurements) != len(team.robots) or len(positions) != len(team.robots):
+        raise CableError(f"need one position and one measurement per robot "
+                         f"({len(team.robots)})")
+    g = team.obj.g if team.obj is not None else 9.81
+    out: list[float | None] = []
+    for r, p, m in zip(team.robots, positions, measurements, strict=True):
+        if r.attachment != "cable" or m is None:
+            out.append(None)
+        elif m.tool_force is not None:
+            out.append(cables.tension_from_wrench(m.tool_force, p, c))
+        elif m.thrust_z is not None and m.mass is not None:
+            out.append(cables.tension_from_thrust(m.thrust_z, m.mass, m.accel_z, p, c, g))
+        else:
+            out.append(None)
+    return out

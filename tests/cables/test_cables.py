@@ -297,3 +297,21 @@ def test_adapt_tilt_holds_the_object_where_it_would_stand_up():
         assert not any(t.slack for t in tg)
         assert (team.tilt > 0) == (nut < 35.0)
     assert team.tilt == nominal
+
+
+def test_measured_tensions_of_a_mixed_team():
+    from planner.allocation import RobotMeasurement, measured_tensions
+
+    team = team_for_setting("dual-arm-cable", OBJ, math.radians(55), kinds=["arm", "quad"],
+                            angle_deg=100)
+    F, C, G = static_force(OBJ, math.radians(55))
+    tg = allocate(team, sample(C), F, heading_from_psi(0.0), g_point=G, strict=True)
+    u = [(C - t.position) / np.linalg.norm(C - t.position) for t in tg]   # robot -> C
+    # what the robots would measure with the planned tensions acting on them
+    arm = RobotMeasurement(tool_force=tg[0].tension_n * u[0])
+    m = 1.5
+    quad = RobotMeasurement(thrust_z=m * OBJ.g - tg[1].tension_n * u[1][2], mass=m)
+    est = measured_tensions(team, [t.position for t in tg], C, [arm, quad])
+    assert est == pytest.approx([tg[0].tension_n, tg[1].tension_n], rel=1e-9)
+    assert measured_tensions(team, [t.position for t in tg], C, [None, RobotMeasurement()]) \
+        == [None, None]
