@@ -122,15 +122,22 @@ def test_slcan_pty_delivers_every_sample(tmp_path: Path, fd: bool) -> None:
     assert np.allclose(np.linalg.norm([s.accel for s in run.samples], axis=1), 9.81, atol=1.5)
 
 
-def test_bridge_rides_through_an_adapter_unplug_and_a_new_node(tmp_path: Path) -> None:
-    link = tmp_path / "ttyIMU1"
-    a = Run(["--transport", "slcan", "--link", str(link), "--duration", "3", "--seed", "1",
-             "--rate", "100"], reopen_after_s=1.0, rate_hz=100.0)
+@pytest.mark.parametrize("transport", ["slcan", "socketcand"])
+def test_bridge_rides_through_an_adapter_unplug_and_a_new_node(tmp_path: Path,
+                                                               transport: str) -> None:
+    """The link goes away (pty closed / socketcand server gone) and comes back on the same
+    channel with a node that booted anew: the bridge reopens and decodes on."""
+    if transport == "slcan":
+        where = ["--link", str(tmp_path / "ttyIMU1")]
+    else:
+        from services.launcher import free_port
+
+        where = ["--port", str(free_port())]
+    common = ["--transport", transport, *where, "--duration", "3", "--rate", "100"]
+    a = Run([*common, "--seed", "1"], reopen_after_s=1.0, rate_hz=100.0)
     a.wait()
     n_a = len(a.samples)
-    # the first emulator is gone (pty closed): a second one appears on the same link
-    b = Run(["--transport", "slcan", "--link", str(link), "--duration", "3", "--seed", "2",
-             "--rate", "100", "--clock-offset", "100"], bridge=a.bridge)
+    b = Run([*common, "--seed", "2", "--clock-offset", "100"], bridge=a.bridge)
     b.wait()
     for _ in range(40):
         if a.samples and a.samples[-1].t_node > 102.9:
@@ -140,7 +147,9 @@ def test_bridge_rides_through_an_adapter_unplug_and_a_new_node(tmp_path: Path) -
     assert n_a > 250
     late = [s for s in a.samples if s.t_node >= 100.0]
     assert len(late) > 250, h          # 300 sent
-    # the pty closing is an interface error (EIO): closed, reopened on the same link; the new
-    # node (ST_BOOT, seq from 0) is a sender reset, not a gap of 100 s
-    assert h["bus_errors"] >= 1 and h["reopens"] >= 1, h
+    # closed and reopened on the same channel (slcan: EIO from the pty is an interface error;
+    # socketcand: python-can does not see the closed socket, the silence watchdog does); the
+    # new node (ST_BOOT, seq from 0) is a sender reset, not a gap of 100 s
+    assert h["reopens"] >= 1, h
+    assert h["bus_errors"] >= 1 if transport == "slcan" else h["open_failures"] >= 1, h
     assert h["sender_resets"] == 1 and h["samples_missed"] < 30, h
