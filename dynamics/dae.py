@@ -183,7 +183,7 @@ def _solve4(S, b):
 
 
 @_jit
-def project(y, p, ref, A, Adq, D, CM, C, G):
+def project(y, p, ref, A, Adq, D, CM, C, G, S, e):
     """Put y back on the constraints exactly: C's horizontal position (x_D, y_D enter linearly
     with unit coefficients) and the velocity rows (least-norm correction of q_dot)."""
     m, R, L, xcm, zcm, g = p[0], p[1], p[2], p[3], p[4], p[5]
@@ -192,8 +192,6 @@ def project(y, p, ref, A, Adq, D, CM, C, G):
     y[1] += ref[1] - C[1]
     constraint_terms(y[0], y[1], y[2], y[3], y[4], y[5], y[6], y[7], y[8], y[9],
                      m, R, L, xcm, zcm, g, A, Adq)
-    S = np.empty((4, 4))
-    e = np.empty(4)
     for i in range(4):
         acc = 0.0
         for j in range(5):
@@ -216,7 +214,7 @@ def project(y, p, ref, A, Adq, D, CM, C, G):
 
 @_jit
 def _rk4_step(y, p, r0, rh, r1, fext, c_spin, alpha, dt, k1, k2, k3, k4, yt, qdd, lam, M, h, A,
-              Adq, JCM, JC, JG, D, CM, C, G):
+              Adq, JCM, JC, JG, D, CM, C, G, S, e):
     _accel(y, p, r0, fext, c_spin, alpha, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G)
     for i in range(5):
         k1[i] = y[5 + i]
@@ -241,7 +239,7 @@ def _rk4_step(y, p, r0, rh, r1, fext, c_spin, alpha, dt, k1, k2, k3, k4, yt, qdd
         k4[5 + i] = qdd[i]
     for i in range(10):
         y[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    project(y, p, r1, A, Adq, D, CM, C, G)
+    project(y, p, r1, A, Adq, D, CM, C, G, S, e)
 
 
 @_jit
@@ -257,11 +255,13 @@ def rk4_run(y, p, refs, fext, c_spin, dt, traj, lam_out):
     k4 = np.empty(10)
     yt = np.empty(10)
     qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G = _scratch()
+    S = np.empty((4, 4))
+    e = np.empty(4)
     rec = traj.shape[0] > 0
     reclam = lam_out.shape[0] > 0
     for k in range(refs.shape[0]):
         _rk4_step(y, p, refs[k, 0], refs[k, 1], refs[k, 2], fext, c_spin, 0.0, dt, k1, k2, k3,
-                  k4, yt, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G)
+                  k4, yt, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G, S, e)
         if reclam:
             for i in range(4):
                 lam_out[k, i] = lam[i]
@@ -281,11 +281,13 @@ def rk4_batch(Y, P, refs, c_spin, dt, n_steps):
         k4 = np.empty(10)
         yt = np.empty(10)
         qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G = _scratch()
+        S = np.empty((4, 4))
+        e = np.empty(4)
         y = Y[i]
         r = refs[i]
         for _ in range(n_steps):
             _rk4_step(y, P[i], r, r, r, fext, c_spin[i], 0.0, dt, k1, k2, k3, k4, yt, qdd, lam,
-                      M, h, A, Adq, JCM, JC, JG, D, CM, C, G)
+                      M, h, A, Adq, JCM, JC, JG, D, CM, C, G, S, e)
 
 
 @_jit
