@@ -69,7 +69,6 @@ class GaitConfig:
     identify: bool = True             # RLS identification of eq. 7
     tilt_mode: str = "model"          # "model": along the model's steepest pumping; "y_g": paper
     tilt_time: float = 0.3            # shortest tilt duration (s); lengthened by the wrench cone
-    tilt_lead: float = 0.0            # start the tilt this long before the extreme (s, >= 0)
     nutation_time: float = 0.3        # duration of a nutation correction (s)
     nutation_gain: float = 1.0        # fraction of the nutation error corrected per middle
     tip_time: float = 3.0             # tip-forward duration (s)
@@ -609,9 +608,11 @@ class Gait:
                                             and self.walk_steps >= self._target_steps):
                 self._set_phase("STOP", t)
         elif phase == "STOP":
-            # the rocking may also have died out without a middle event
-            if t - self._phase_since > 4.0 and abs(st.phi) < math.radians(
-                    self.cfg.stop_amplitude) and not self.traj.busy(t):
+            # the rocking may also have died out below the event detection: no end of step
+            # for 3 s and the spin small
+            last_end = self.steps[-1].t if self.steps else self._phase_since
+            if (t - max(last_end, self._phase_since) > 3.0 and abs(st.phi) < math.radians(
+                    self.cfg.stop_amplitude) and not self.traj.busy(t)):
                 self._start_raise(t)
         elif phase == "RAISE":
             if not self.traj.busy(t):
