@@ -181,6 +181,11 @@ def jacobian(model: URModel, q: np.ndarray, tcp: np.ndarray | None = None) -> np
     """Geometric Jacobian (6x6, base frame): [v; w] of the TCP = J qdot."""
     frames = fk_frames(model, q)
     t_end = frames[-1] @ pose_to_matrix(tcp) if tcp is not None else frames[-1]
+    return jacobian_from_frames(frames, t_end)
+
+
+def jacobian_from_frames(frames: list[np.ndarray], t_end: np.ndarray) -> np.ndarray:
+    """The geometric Jacobian from already computed frames (fk_frames) and the TCP transform."""
     p_end = t_end[:3, 3]
     j = np.zeros((6, 6))
     z_prev, p_prev = np.array([0.0, 0.0, 1.0]), np.zeros(3)

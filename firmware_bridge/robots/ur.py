@@ -166,7 +166,7 @@ class URRobot(Robot):
         self.move_speed = float(c.get("move_speed", 0.25))
         self.move_accel = float(c.get("move_accel", 0.5))
         self.watchdog_hz = float(c.get("watchdog_hz", 10.0))
-        self.link_timeout_s = float(c.get("link_timeout_s", 0.25))
+        self.link_timeout_s = float(c.get("link_timeout_s", 0.5))
         self.reconnect_period_s = float(c.get("reconnect_period_s", 1.0))
         self.auto_recover = bool(c.get("auto_recover", True))
         self.max_recoveries = int(c.get("max_recoveries", 3))
@@ -267,7 +267,7 @@ class URRobot(Robot):
             q_now = np.asarray(self._r.getActualQ())
             self.workspace.solve(self.target_pose_base(p), q_now, self.tcp)
         except K.KinematicsError as e:
-            self._reject(f"start point refused: {e}")
+            self._reject(f"start point unreachable: {e}")
         with self._lock:
             self._streaming = False
             self._sp = None
@@ -298,7 +298,10 @@ class URRobot(Robot):
 
     def check_setpoint(self, sp: Setpoint, now: float | None = None) -> np.ndarray:
         """Every check a setpoint must pass before it may reach the arm; returns its joints."""
-        self.limits.check(sp)
+        try:
+            self.limits.check(sp)
+        except SetpointRejected as e:
+            self._reject(str(e))
         now = time.monotonic() if now is None else now
         if now > sp.deadline:
             self._reject(f"setpoint expired {now - sp.deadline:.3f} s ago")
@@ -462,10 +465,13 @@ class URRobot(Robot):
         """Stream servoJ/servoL at the controller rate; servo stop when the setpoints go stale."""
         period = 1.0 / self.rate_hz
         t_next = time.monotonic()
+        t_sent = 0.0
         while not self._stop.is_set():
             t_next += period
             with self._lock:
                 sp, t_sp, streaming = self._sp, self._sp_t, self._streaming
+            if not streaming:
+                t_sent = 0.0
             c = self._c
             if streaming and sp is not None and c is not None and self._link_ok:
                 now = time.monotonic()
@@ -476,7 +482,11 @@ class URRobot(Robot):
                     self.counters["stale_holds"] += 1
                     self._servo_stop(f"no fresh setpoint for {now - t_sp:.3f} s")
                 else:
-                    self._stream_one(c, sp, min(now - t_sp, self.extrapolate_max_s), period)
+                    # t of the servo command = the real time since the last one: the controller
+                    # then sees a consistent target velocity even when this thread stalls
+                    step = min(max(now - t_sent, period), 0.05) if t_sent > 0 else period
+                    t_sent = now
+                    self._stream_one(c, sp, min(now - t_sp, self.extrapolate_max_s), step)
             elif c is not None and self._link_ok and self.watchdog_hz > 0:
                 try:
                     with self._io_lock:
@@ -520,12 +530,17 @@ class URRobot(Robot):
     def _supervise(self) -> None:
         """Watch safety, link and program; recover a protective stop, reconnect a lost link."""
         last_try = 0.0
+        last_loop = time.monotonic()
         while not self._stop.is_set():
             time.sleep(0.02)
             r = self._r
             if r is None:
                 continue
             now = time.monotonic()
+            if now - last_loop > 0.5 * self.link_timeout_s:
+                # this thread itself was not scheduled: no evidence about the link
+                self._last_ts_change = now
+            last_loop = now
             try:
                 connected = bool(r.isConnected())
                 ts = float(r.getTimestamp())

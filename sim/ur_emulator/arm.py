@@ -94,16 +94,42 @@ class ArmSim:
         self.motion = Motion()
         self.fault: str | None = None  # reason of the last protective stop
         self.qd_max = np.array(model.qd_max)
+        self._fk_key = b""
+        self._fk: tuple[list[np.ndarray], np.ndarray] = ([], np.eye(4))
+        self._pose: np.ndarray | None = None
+        self._jac: np.ndarray | None = None
 
-    # ---- geometry
+    # ---- geometry (cached on the joint vector and the TCP: one FK per tick at most)
+    def frames(self) -> tuple[list[np.ndarray], np.ndarray]:
+        key = self.q.tobytes() + self.tcp.tobytes()
+        if key != self._fk_key:
+            frames = K.fk_frames(self.model, self.q)
+            self._fk = (frames, frames[-1] @ K.pose_to_matrix(self.tcp))
+            self._fk_key = key
+            self._pose = None
+            self._jac = None
+        return self._fk
+
     def tcp_matrix(self) -> np.ndarray:
-        return K.fk(self.model, self.q, self.tcp)
+        return self.frames()[1]
 
     def tcp_pose(self) -> np.ndarray:
-        return K.matrix_to_pose(self.tcp_matrix())
+        t = self.tcp_matrix()
+        if self._pose is None:
+            self._pose = K.matrix_to_pose(t)
+        return self._pose.copy()
+
+    def jacobian(self) -> np.ndarray:
+        frames, t = self.frames()
+        if self._jac is None:
+            self._jac = K.jacobian_from_frames(frames, t)
+        return self._jac
+
+    def elbow(self) -> np.ndarray:
+        return self.frames()[0][2][:3, 3].copy()
 
     def tcp_speed(self) -> np.ndarray:
-        return K.jacobian(self.model, self.q, self.tcp) @ self.qd
+        return self.jacobian() @ self.qd
 
     # ---- commands (t is the controller time)
     def movej(self, t: float, q: np.ndarray, v: float, a: float) -> None:
@@ -150,16 +176,16 @@ class ArmSim:
 
     def servoj(
         self, t: float, q: np.ndarray, servo_time: float, lookahead: float, gain: float,
-        seq: int | None = None,
+        clock: float | None = None,
     ) -> None:
-        """Track q. `seq` counts the client's servo packets: the target velocity is estimated
-        on the client's clock (packets x servo_time), because packets reach us in bursts when
-        the client or this process is descheduled, and arrival times would turn a burst into
-        an acceleration spike."""
+        """Track q. `clock` is the client's servo clock (the sum of the `t` of its servo
+        packets, URScript's "time the command controls the robot"): the target velocity is
+        estimated on it, because packets reach us in bursts when the client or this process is
+        descheduled, and arrival times would turn a burst into an acceleration spike."""
         q = np.asarray(q, dtype=float)
         servo_time = max(servo_time, 0.002)
         m = self.motion
-        stamp = float(seq) * servo_time if seq is not None else t
+        stamp = clock if clock is not None else t
         if m.kind != "servoj":
             m = Motion(kind="servoj", t0=t, target_q=q.copy(), target_qd=np.zeros(6), target_t=t)
             m.history = [(stamp, q.copy())]
@@ -179,11 +205,11 @@ class ArmSim:
 
     def servol(
         self, t: float, pose: np.ndarray, servo_time: float, lookahead: float, gain: float,
-        seq: int | None = None,
+        clock: float | None = None,
     ) -> None:
         near = self.motion.target_q if self.motion.kind == "servoj" else self.q
         q = K.ik_nearest(self.model, K.pose_to_matrix(pose), near, self.tcp)
-        self.servoj(t, q, servo_time, lookahead, gain, seq)
+        self.servoj(t, q, servo_time, lookahead, gain, clock)
 
     def speedj(self, t: float, qd: np.ndarray, a: float) -> None:
         cur = self.qd.copy()
@@ -253,7 +279,7 @@ class ArmSim:
             if m.kind == "speedj":
                 self.qd = m.speed_now.copy()
             else:
-                j = K.jacobian(self.model, self.q, self.tcp)
+                j = self.jacobian()
                 self.qd = np.linalg.solve(j.T @ j + 1e-6 * np.eye(6), j.T @ m.speed_now)
             self.q = self.q + self.qd * dt
         elif m.kind == "stop":

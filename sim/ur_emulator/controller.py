@@ -146,7 +146,8 @@ class URControllerEmulator:
         self.out_double = [0.0] * 48
         self.input_seen: dict[str, float] = {}
         self.input_packages: dict[int, int] = {}  # per input recipe id
-        self.stream_packets = 0  # servoJ/servoL packets received (the client's servo clock)
+        self.stream_packets = 0  # servoJ/servoL packets received
+        self.stream_clock = 0.0  # the client's servo clock: sum of the packets' servo time t
         self.servo_trace: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = deque(
             maxlen=50)  # the last servo commands as processed (t, x, q, qd): for diagnosis
         # logs
@@ -167,6 +168,8 @@ class URControllerEmulator:
         self.late_ticks = 0
         self._pose_cache = self.arm.tcp_pose()
         self._speed_cache = self.arm.tcp_speed()
+        self._pose_tick = self._speed_tick = 0
+        self._getters: dict[int, list[Callable[[], Any]]] = {}
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> URControllerEmulator:
@@ -229,7 +232,7 @@ class URControllerEmulator:
         with self.lock:
             return Snapshot(
                 t=self.t, q=self.arm.q.copy(), qd=self.arm.qd.copy(),
-                tcp_pose=self._pose_cache.copy(), tcp_speed=self._speed_cache.copy(),
+                tcp_pose=self._tcp_pose().copy(), tcp_speed=self._tcp_speed().copy(),
                 safety_mode=self.safety_mode, program_running=self.program_running,
                 motion=self.arm.motion.kind,
             )
@@ -399,6 +402,8 @@ class URControllerEmulator:
             with self.lock:
                 if values.get(f"input_int_register_{self.reg_offset}") in (11, 24):
                     self.stream_packets += 1
+                    st = values.get(f"input_double_register_{8 + self.reg_offset}", 0.002)
+                    self.stream_clock += min(max(float(st), 0.002), 0.1)
                 self.in_regs.update(values)
                 for n in values:
                     self.input_seen[n] = now
@@ -442,71 +447,73 @@ class URControllerEmulator:
             bits |= 2
         return bits
 
-    def _values(self, names: list[str]) -> dict[str, Any]:
+    def _tcp_pose(self) -> np.ndarray:
+        return self.arm.tcp_pose()
+
+    def _tcp_speed(self) -> np.ndarray:
+        if self._speed_tick != self.tick_count:
+            self._speed_cache = self.arm.tcp_speed()
+            self._speed_tick = self.tick_count
+        return self._speed_cache
+
+    def _getter(self, n: str) -> Callable[[], Any]:
+        """A function giving the current value of output variable n (compiled once per name:
+        500 Hz x ~60 variables x every client must stay cheap)."""
         arm = self.arm
-        v: dict[str, Any] = {}
-        pose, speed = self._pose_cache, self._speed_cache
-        for n in names:
-            if n in v:
-                continue
-            if n == "timestamp":
-                v[n] = self.t
-            elif n in ("actual_q", "target_q"):
-                v[n] = list(arm.q) if n == "actual_q" else list(arm.q_target)
-            elif n in ("actual_qd", "target_qd"):
-                v[n] = list(arm.qd)
-            elif n == "target_qdd":
-                v[n] = list(arm.qdd)
-            elif n in ("actual_TCP_pose", "target_TCP_pose"):
-                v[n] = list(pose)
-            elif n in ("actual_TCP_speed", "target_TCP_speed", "actual_tool_speed"):
-                v[n] = list(speed)
-            elif n in ("actual_TCP_force", "ft_raw_wrench"):
-                v[n] = list(self.wrench)
-            elif n == "tcp_force_scalar":
-                v[n] = float(np.linalg.norm(self.wrench[:3]))
-            elif n == "robot_mode":
-                v[n] = self.robot_mode
-            elif n == "safety_mode" or n == "safety_status":
-                v[n] = self.safety_mode
-            elif n == "runtime_state":
-                v[n] = self.runtime_state
-            elif n == "robot_status_bits":
-                v[n] = self._robot_status_bits()
-            elif n == "safety_status_bits":
-                v[n] = self._safety_status_bits()
-            elif n == "joint_mode":
-                v[n] = [253] * 6  # JOINT_RUNNING_MODE
-            elif n in ("speed_scaling", "target_speed_fraction"):
-                v[n] = 1.0
-            elif n == "joint_temperatures":
-                v[n] = [30.0] * 6
-            elif n == "actual_execution_time":
-                v[n] = 0.3
-            elif n == "actual_main_voltage" or n == "actual_robot_voltage":
-                v[n] = 48.0
-            elif n == "actual_joint_voltage":
-                v[n] = [48.0] * 6
-            elif n.startswith("output_int_register_"):
-                v[n] = self.out_int[int(n.rsplit("_", 1)[1])]
-            elif n.startswith("output_double_register_"):
-                v[n] = self.out_double[int(n.rsplit("_", 1)[1])]
-            elif n.startswith("input_") and "_register_" in n:
-                v[n] = self.in_regs.get(n, False if "_bit_" in n else 0)
-            elif n == "elbow_position":
-                v[n] = list(K.fk_frames(self.model, arm.q)[2][:3, 3])
-            elif n == "payload_cog" or n == "actual_tool_accelerometer" or n == "elbow_velocity":
-                v[n] = [0.0, 0.0, -9.81] if n == "actual_tool_accelerometer" else [0.0] * 3
-            else:
-                t = P.variable_type(n, "output")
-                v[n] = [0.0] * 6 if t.startswith("VECTOR6") else (
-                    [0.0] * 3 if t == "VECTOR3D" else (0.0 if t == "DOUBLE" else 0))
-        return v
+        table: dict[str, Callable[[], Any]] = {
+            "timestamp": lambda: self.t,
+            "actual_q": lambda: arm.q, "target_q": lambda: arm.q_target,
+            "actual_qd": lambda: arm.qd, "target_qd": lambda: arm.qd,
+            "target_qdd": lambda: arm.qdd,
+            "actual_TCP_pose": self._tcp_pose, "target_TCP_pose": self._tcp_pose,
+            "actual_TCP_speed": self._tcp_speed, "target_TCP_speed": self._tcp_speed,
+            "actual_tool_speed": self._tcp_speed,
+            "actual_TCP_force": lambda: self.wrench, "ft_raw_wrench": lambda: self.wrench,
+            "tcp_force_scalar": lambda: float(np.linalg.norm(self.wrench[:3])),
+            "robot_mode": lambda: self.robot_mode,
+            "safety_mode": lambda: self.safety_mode, "safety_status": lambda: self.safety_mode,
+            "runtime_state": lambda: self.runtime_state,
+            "robot_status_bits": self._robot_status_bits,
+            "safety_status_bits": self._safety_status_bits,
+            "joint_mode": lambda: (253,) * 6,  # JOINT_RUNNING_MODE
+            "speed_scaling": lambda: 1.0, "target_speed_fraction": lambda: 1.0,
+            "joint_temperatures": lambda: (30.0,) * 6,
+            "actual_execution_time": lambda: 0.3,
+            "actual_main_voltage": lambda: 48.0, "actual_robot_voltage": lambda: 48.0,
+            "actual_joint_voltage": lambda: (48.0,) * 6,
+            "actual_tool_accelerometer": lambda: (0.0, 0.0, -9.81),
+            "elbow_position": arm.elbow,
+        }
+        if n in table:
+            return table[n]
+        if n.startswith("output_int_register_"):
+            i = int(n.rsplit("_", 1)[1])
+            return lambda: self.out_int[i]
+        if n.startswith("output_double_register_"):
+            i = int(n.rsplit("_", 1)[1])
+            return lambda: self.out_double[i]
+        if n.startswith("input_") and "_register_" in n:
+            default: Any = False if "_bit_" in n else 0
+            return lambda: self.in_regs.get(n, default)
+        t = P.variable_type(n, "output")
+        zero: Any = (0.0,) * 6 if t.startswith("VECTOR6") else (
+            (0.0,) * 3 if t == "VECTOR3D" else (0.0 if t == "DOUBLE" else 0))
+        return lambda: zero
+
+    def _pack(self, recipe: P.Recipe) -> bytes:
+        getters = self._getters.get(id(recipe))
+        if getters is None:
+            getters = [self._getter(n) for n in recipe.names]
+            self._getters[id(recipe)] = getters
+        return recipe.pack_values([g() for g in getters])
+
+    def _values(self, names: list[str]) -> dict[str, Any]:
+        return {n: self._getter(n)() for n in names}
 
     # ---- the tick
     def _tick_loop(self) -> None:
         """Controller time follows the wall clock: late ticks are caught up (physics at a fixed
-        dt), data packages go out once per loop; more than 50 ms behind is dropped, counted."""
+        dt) and their data packages sent; more than 250 ms behind is dropped, counted."""
         dt = 1.0 / self.rate_hz
         t_next = time.monotonic()
         while not self._stop.is_set():
@@ -515,15 +522,15 @@ class URControllerEmulator:
             while True:
                 with self.lock:
                     self._tick(dt)
+                self._publish()  # every tick, as a controller does (a burst when catching up)
                 steps += 1
                 behind = time.monotonic() - t_next
-                if behind < dt or steps >= 25:
+                if behind < dt or steps >= 100:
                     break
                 t_next += dt
-            if time.monotonic() - t_next > 0.05:
+            if time.monotonic() - t_next > 0.25:
                 self.late_ticks += 1
                 t_next = time.monotonic()
-            self._publish()
             if self._hooks:
                 snap = self.snapshot()
                 for fn in list(self._hooks):
@@ -565,8 +572,6 @@ class URControllerEmulator:
                 why = f"TCP force {np.linalg.norm(self.wrench[:3]):.0f} N > {self.force_limit_n} N"
             if why:
                 self.protective_stop(why)
-        self._pose_cache = self.arm.tcp_pose()
-        self._speed_cache = self.arm.tcp_speed()
         waits = (1, 2, 3, 4, 33, 34, 15, 16)
         if self.executing and self.exec_cmd in waits and self.arm.motion.done:
             self._set_out_int(0, 2)  # signal_done_with_cmd()
@@ -579,7 +584,7 @@ class URControllerEmulator:
                 continue
             c.last_sent = self.tick_count
             with self.lock:
-                data = c.outputs.pack(self._values(c.outputs.names))
+                data = self._pack(c.outputs)
             try:
                 with c.lock:
                     c.sock.sendall(data)
@@ -648,11 +653,11 @@ class URControllerEmulator:
                 x = self._doubles(0, 6)
                 st, la, g = (self._reg_in_double(8), self._reg_in_double(9),
                              self._reg_in_double(10))
-                seq = self.stream_packets
+                clock = self.stream_clock
                 if cmd == 11:
-                    arm.servoj(t, x, st, la, g, seq)
+                    arm.servoj(t, x, st, la, g, clock)
                 else:
-                    arm.servol(t, x, st, la, g, seq)
+                    arm.servol(t, x, st, la, g, clock)
                 self.servo_trace.append((t, x, arm.q.copy(), arm.qd.copy()))
                 return True
             if cmd in (15, 16, 33, 34):  # speedStop, servoStop, stopL, stopJ

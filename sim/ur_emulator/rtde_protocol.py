@@ -157,6 +157,7 @@ class Recipe:
         self.names = names
         self.types = types
         self.valid = "NOT_FOUND" not in types and "IN_USE" not in types
+        self.is_vector = [t.startswith("VECTOR") for t in types]
         self.struct = (
             struct.Struct(">B" + "".join(TYPE_FORMATS[t] for t in types)) if self.valid else None
         )
@@ -168,6 +169,18 @@ class Recipe:
         for n, t in zip(self.names, self.types, strict=True):
             v = values[n]
             if t.startswith("VECTOR"):
+                flat.extend(v)
+            else:
+                flat.append(v)
+        body = self.struct.pack(*flat)
+        return HEADER.pack(len(body) + 3, DATA_PACKAGE) + body
+
+    def pack_values(self, values: list[Any]) -> bytes:
+        """A 'U' packet from values in recipe order (vectors as sequences)."""
+        assert self.struct is not None
+        flat: list[Any] = [self.recipe_id]
+        for v, vec in zip(values, self.is_vector, strict=True):
+            if vec:
                 flat.extend(v)
             else:
                 flat.append(v)

@@ -146,8 +146,7 @@ def test_servoj_and_servol_follow_a_500hz_stream(emulator) -> None:
             lags.append(q[0] - r.getActualQ()[0])
         c.waitPeriod(t)
     assert max(np.abs(lags)) < 0.01  # velocity feed-forward: little lag on a ramp
-    time.sleep(0.3)
-    assert r.getActualQ()[0] == pytest.approx(q0[0] + 0.2, abs=2e-3)
+    assert wait_until(lambda: abs(r.getActualQ()[0] - (q0[0] + 0.2)) < 1e-3, 1.5)
     assert c.servoStop()
     p0 = np.array(r.getActualTCPPose())
     for k in range(400):  # TCP 4 cm along +y
@@ -156,8 +155,7 @@ def test_servoj_and_servol_follow_a_500hz_stream(emulator) -> None:
         p[1] += 0.04 * k / 399
         assert c.servoL(list(p), 0.5, 0.5, 0.002, 0.05, 500), emulator.get("events")
         c.waitPeriod(t)
-    time.sleep(0.3)
-    np.testing.assert_allclose(r.getActualTCPPose()[:3], p[:3], atol=1e-3)
+    assert wait_until(lambda: np.linalg.norm(r.getActualTCPPose()[:3] - p[:3]) < 1e-3, 1.5)
     assert c.servoStop()
     names = [n for _, _, n in emulator.get("command_log")]
     assert names == ["servoJ", "servoStop", "servoL", "servoStop"]
