@@ -253,7 +253,13 @@ def solve(team: Team, c: np.ndarray, force: np.ndarray, heading: float,
         U = team.directions(heading)
     sol = cables.solve_tensions(U, F, gh, [r.t_min for r in team.robots],
                                 [r.t_max for r in team.robots], team.max_lift)
-    return c + team.lengths[:, None] * U, sol
+    anchors = c + team.lengths[:, None] * U
+    low = int(np.argmin(anchors[:, 2]))
+    if anchors[low, 2] < 0.0:
+        raise CableError(f"robot {team.robots[low].id} would be below the ground "
+                         f"(z = {anchors[low, 2]:.3f} m): tilt the formation up or shorten "
+                         "its cable")
+    return anchors, sol
 
 
 def retilt(team: Team, c: np.ndarray, force: np.ndarray, heading: float,

@@ -250,6 +250,7 @@ def best_tilt(n: int, angle: float, heading: float, force: np.ndarray, g_hat: np
     grid = np.linspace(-lim, lim, 121)
     best: tuple[float, float] | None = None
     worst_reason = ""
+    strong: float | None = None
     for tl in grid:
         U = cable_directions(n, angle, float(tl), heading)
         if np.min(U[:, 2]) < math.sin(min_elevation) - 1e-9:
@@ -257,11 +258,20 @@ def best_tilt(n: int, angle: float, heading: float, force: np.ndarray, g_hat: np
         sol = solve_tensions(U, force, g_hat, t_min, t_max, max_lift)
         if not sol.feasible:
             worst_reason = sol.reason
+            free = solve_tensions(U, force, g_hat, t_min, math.inf, max_lift)
+            if free.feasible:
+                need = float(free.tensions.max())
+                strong = need if strong is None else min(strong, need)
             continue
         total = float(sol.tensions.sum())
         if best is None or total < best[0] - 1e-12:
             best = (total, float(tl))
     if best is None:
+        if strong is not None:
+            raise CableError(
+                f"no tilt of the formation holds C within the robots' tension limits: a cable "
+                f"would carry at least {strong:.3g} N, above t_max "
+                f"{float(np.min(np.asarray(t_max, float))):.3g} N (use stronger robots)")
         raise CableError(f"no tilt of the formation holds C: {worst_reason}")
     # refine around the best grid point
     from scipy.optimize import minimize_scalar

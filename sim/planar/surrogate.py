@@ -21,6 +21,7 @@ both with the object held at rest: eq. (7)'s Ẽ per tilt.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 
@@ -50,10 +51,10 @@ class SurrogateConfig:
     mu: float = 0.6                       # friction coefficient at G
     dt: float = 1.0 / 2000.0
     iterations: int = 30
-    cable_stiffness: float = 10000.0      # N/m
-    cable_damping: float = 30.0           # N s/m, only while taut
+    cable_stiffness: float | None = None  # N/m; default 5556 N/m per kg of object
+    cable_damping: float | None = None    # N s/m, only while taut; default 16.7 per kg
     max_strain: float = 0.05              # hard stop of the SlideJoint
-    gyration: float = 0.15                # radius of gyration about CM (m)
+    gyration: float | None = None         # radius of gyration about CM (m); default L / 10
     bottom_vertices: int = 181
     pre_tilt: float = 0.10                # lateral offset of C at the end of the step (m)
     pre_tilt_time: float = 1.5
@@ -63,6 +64,16 @@ class SurrogateConfig:
     slack_tolerance: float = 1e-4         # m: a cable shorter than l - tol is slack
     lift_height: float = 1e-3             # m: lift-off when the lowest point is above this
     min_tension: float = 0.3              # N: least holding tension per cable (>= team t_min)
+
+    def resolve(self, obj: ObjectModel) -> None:
+        """Fill the defaults that scale with the object (same cable and rocking frequencies
+        for every object: large-steel gets 10 kN/m, 30 N s/m and 0.15 m)."""
+        if self.cable_stiffness is None:
+            self.cable_stiffness = 10000.0 / 1.8 * obj.mass
+        if self.cable_damping is None:
+            self.cable_damping = 30.0 / 1.8 * obj.mass
+        if self.gyration is None:
+            self.gyration = 0.1 * obj.apex_height
 
     def validate(self) -> None:
         if self.setting not in SETTINGS:
@@ -144,7 +155,8 @@ class PlanarSurrogate:
 
     def __init__(self, obj: ObjectModel, cfg: SurrogateConfig | None = None) -> None:
         self.obj = obj
-        self.cfg = cfg = cfg or SurrogateConfig()
+        self.cfg = cfg = copy.copy(cfg or SurrogateConfig())
+        cfg.resolve(obj)
         cfg.validate()
         nut_deg = cfg.nutation_deg if cfg.nutation_deg is not None else \
             DEFAULT_NUTATION_DEG[cfg.setting]
