@@ -53,6 +53,18 @@ def ur_lock() -> Iterator[None]:
 
 
 @pytest.fixture
+def ur_ports_free(ur_lock: None) -> Callable[[str], None]:
+    """check(host): skip the test unless the UR standard ports of host are free."""
+
+    def check(host: str) -> None:
+        why = _ports_free(host)
+        if why:
+            pytest.skip(why)
+
+    return check
+
+
+@pytest.fixture
 def start_emulator(ur_lock: None) -> Iterator[Callable[..., EmulatorProcess]]:
     """start_emulator(host=..., **kwargs) -> a running EmulatorProcess, stopped after the test."""
     started: list[EmulatorProcess] = []
