@@ -27,26 +27,16 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
-from dynamics import dae
-from dynamics.object import ObjectModel, load_object
-from firmware_bridge.can_codec import (
-    BOOT_SAMPLES,
-    FRAMES_PER_SAMPLE,
-    ST_ACCEL_OK,
-    ST_BOOT,
-    ST_FUSION_OK,
-    ST_GYRO_OK,
-    ImuCodec,
-    RawSample,
-    frame_id,
-    raw_from_si,
-)
-from firmware_bridge.can_transport import SlcanPtyAdapter, SocketcandServer
+if TYPE_CHECKING:   # the heavy modules load when the emulator runs, not with the CLI parser
+    from dynamics.object import ObjectModel
+    from firmware_bridge.can_codec import ImuCodec, RawSample
 
+BOOT_SAMPLES = 16         # = firmware_bridge.can_codec.BOOT_SAMPLES (checked in the tests)
+FRAMES_PER_SAMPLE = 5
 Send = Callable[[int, bytes, bool], bool]     # (arbitration_id, data, is_fd) -> taken
 
 
@@ -108,6 +98,8 @@ DT = 0.001
 
 def truth_stream(obj: ObjectModel, cfg: EmulatorConfig) -> Iterator[tuple[float, np.ndarray]]:
     """(t, y) at 1 kHz from the DAE: free rocking with C held, or the scripted walk."""
+    from dynamics import dae
+
     if cfg.truth == "walk":
         from sim.sensors import scripted_walk
 
@@ -185,6 +177,14 @@ class NodeFirmware:
         return int(round((t_meas - self.t_boot) * (1.0 + self.cfg.drift_ppm * 1e-6) * 1e6))
 
     def pack(self, sample: Any, temp_c: float) -> tuple[RawSample, list[tuple[int, bytes]]]:
+        from firmware_bridge.can_codec import (
+            ST_ACCEL_OK,
+            ST_BOOT,
+            ST_FUSION_OK,
+            ST_GYRO_OK,
+            raw_from_si,
+        )
+
         status = ST_GYRO_OK | ST_ACCEL_OK | ST_FUSION_OK
         if self.boot_left:
             status |= ST_BOOT
@@ -212,6 +212,9 @@ class Emulator:
     def __init__(self, cfg: EmulatorConfig, send: Send,
                  send_error: Callable[[int], None] | None = None,
                  record: TextIO | None = None) -> None:
+        from dynamics.object import load_object
+        from firmware_bridge.can_codec import ImuCodec
+
         self.cfg = cfg
         self.obj = load_object(cfg.object)
         self.codec = ImuCodec()
@@ -237,6 +240,8 @@ class Emulator:
             self.stats["frames_taken"] += 1
 
     def _inject(self, frames: list[tuple[int, bytes]]) -> None:
+        from firmware_bridge.can_codec import frame_id
+
         f, rng = self.cfg.faults, self.rng
         for arb, data in frames:
             if f.loss and rng.random() < f.loss:
@@ -316,6 +321,8 @@ class Emulator:
 def open_transport(kind: str, port: int = 0, link: str | None = None, channel: str = "can0"
                    ) -> tuple[Any, dict[str, Any]]:
     """Start the far end of a transport; returns it and the bridge's python-can settings."""
+    from firmware_bridge.can_transport import SlcanPtyAdapter, SocketcandServer
+
     if kind == "socketcand":
         srv = SocketcandServer(port=port, channel=channel)
         return srv, {"interface": "socketcand", "channel": channel, "host": srv.host,
@@ -329,6 +336,8 @@ def open_transport(kind: str, port: int = 0, link: str | None = None, channel: s
 
 def wait_reader(transport: Any, timeout: float) -> bool:
     """Wait until the bridge has opened the link (rawmode client / slcan 'O')."""
+    from firmware_bridge.can_transport import SocketcandServer
+
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
         if (transport.n_raw_clients if isinstance(transport, SocketcandServer)
@@ -396,7 +405,7 @@ def run_from_args(a: argparse.Namespace, out: TextIO = sys.stdout,
     transport, settings = open_transport(a.transport, a.port, a.link, a.channel)
     record = open(a.record, "w") if a.record else None  # noqa: SIM115
     try:
-        err = transport.send_error if isinstance(transport, SocketcandServer) else None
+        err = getattr(transport, "send_error", None)
         emu = Emulator(cfg, lambda i, d, fd: transport.send(i, d, is_fd=fd), err, record)
         out.write(json.dumps({"ready": True, "bus": settings, "rate_hz": cfg.rate_hz,
                               "frames_per_sample": 1 if cfg.fd else FRAMES_PER_SAMPLE,

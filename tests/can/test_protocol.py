@@ -179,3 +179,11 @@ def test_vectors_are_the_committed_generator_output() -> None:
     assert doc["vectors"] == gen_vectors.cases(ImuCodec())
     assert doc["crc"] == gen_vectors.crc_checks()
     assert Path(NODE_DIR / "imu_node.dbc").read_text().count("BO_ ") >= 6
+
+
+def test_emulator_constants_match_the_protocol() -> None:
+    import firmware_bridge.can_codec as codec
+    import sim.imu_node_emulator as emu
+
+    assert emu.BOOT_SAMPLES == codec.BOOT_SAMPLES
+    assert emu.FRAMES_PER_SAMPLE == codec.FRAMES_PER_SAMPLE
