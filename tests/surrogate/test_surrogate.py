@@ -52,11 +52,10 @@ def test_paper_v_stays_taut_through_a_tilt(nut, angle):
     assert res.slack_events == 0 and res.slip_events == 0
     assert res.min_tension_n > 0.1
     assert res.energy_gain_j > 0
-    # the obtuse V fights itself: more tension for the same job
     assert res.max_tension_n < sim.t_max
 
 
-def test_obtuse_v_carries_more_tension_than_acute_at_rest():
+def test_obtuse_v_is_flat_in_the_plane_and_both_vs_hold_taut_at_rest():
     acute = PlanarSurrogate(OBJ, SurrogateConfig("dual-arm-cable", 46.4, 76.8, **FAST))
     obtuse = PlanarSurrogate(OBJ, SurrogateConfig("dual-arm-cable", 29.8, 159.0, **FAST))
     for s in (acute, obtuse):
