@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from services.mcaplog import is_complete, iter_messages
+from services.mcaplog import is_complete, iter_messages, log_files
 
 KEYS = ("steps", "net_forward_m", "forward_per_step_m", "amplitude_deg_mean",
         "amplitude_deg_std", "latency_ms_p50", "latency_ms_p99", "decode_errors", "fell",
@@ -30,7 +30,8 @@ class RunLog:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self.complete = is_complete(self.path)
+        self.files = log_files(self.path)  # with the files of a rotated / restarted logger
+        self.complete = all(is_complete(f) for f in self.files)
         self.truth: list[dict] = []
         self.state: list[dict] = []
         self.events: list[dict] = []
@@ -41,7 +42,7 @@ class RunLog:
         self.topics: dict[str, int] = defaultdict(int)
         self.schemas: dict[str, str] = {}
         self.undecodable = 0
-        for m in iter_messages(self.path):
+        for m in (x for f in self.files for x in iter_messages(f)):
             self.topics[m.topic] += 1
             self.schemas[m.topic] = m.schema
             if not m.topic.startswith("rw/"):
@@ -221,6 +222,7 @@ def analyse(path: str | Path) -> dict[str, Any]:
         "latency_samples": int(len(lat)),
         "health": health,
         "log_complete": log.complete,
+        "log_files": [f.name for f in log.files],
         "topics": dict(log.topics),
     }
     return report

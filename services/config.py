@@ -57,9 +57,11 @@ class SimParams(_S):
 
     world: str = "dae"
     rate_hz: float = 1000.0
-    truth_hz: float = 200.0
-    imu_hz: float = 200.0
-    mocap_hz: float = 100.0
+    tick_hz: float = 200.0
+    max_lag_s: float = 0.05
+    truth_hz: float = 100.0
+    imu_hz: float = 100.0
+    mocap_hz: float = 50.0
     c_spin: float = -1.0
     loss: float = 0.04
     seed: int = 0
@@ -77,8 +79,7 @@ class EstimatorParams(_S):
 
 class PlannerParams(_S):
     deadline_s: float = 0.05
-    stale_s: float = 0.2
-    abort_after_s: float = 2.0
+    stale_s: float = 0.5
     status_hz: float = 5.0
     autostart: bool = False
 
@@ -87,7 +88,7 @@ class RobotParams(_S):
     """The robot service's watchdog and limits, and the backend's own parameters (`backend`
     table, passed to the Robot constructor as its config)."""
 
-    rate_hz: float = 250.0
+    rate_hz: float = 200.0
     hold_after_s: float = 0.3
     finish_after_s: float = 3.0
     fence_min: list[float] = msgspec.field(default_factory=lambda: [-50.0, -50.0, 0.0])

@@ -47,6 +47,8 @@ class McapLog:
         self.index = 0
         self.files: list[Path] = []
         self.count = 0
+        while self._path().exists():  # a restarted logger never overwrites a file
+            self.index += 1
         self._open()
 
     def _path(self) -> Path:
@@ -135,6 +137,14 @@ def _stream(path: Path) -> Iterator[tuple[str, Schema | None, Channel, Message]]
             yield f"truncated: {type(e).__name__}: {e}", None, None, None  # type: ignore[misc]
         except Exception as e:  # noqa: BLE001 - zstd errors of a torn chunk
             yield f"truncated: {type(e).__name__}: {e}", None, None, None  # type: ignore[misc]
+
+
+def log_files(path: str | Path) -> list[Path]:
+    """A log and its rotations / continuations (run.mcap, run.001.mcap, ...), in order."""
+    p = Path(path)
+    out = [p] if p.exists() else []
+    out += sorted(p.parent.glob(f"{p.stem}.[0-9][0-9][0-9]{p.suffix}"))
+    return out
 
 
 def is_complete(path: str | Path) -> bool:

@@ -5,8 +5,9 @@ Each object state (`rw/1/object/state`) updates the gait and, at once, the C tar
 the current time is allocated to the robots and published on `rw/1/robot/<id>/setpoint` with the
 state's measurement time and a deadline `deadline_s` ahead. Commands: queryables
 `rw/1/ctl/planner/<cmd>` (start, stop, abort, heading {deg}, waypoint {x, y}, circle {radius},
-status), answered with the gait's own dict. Safety: while the state is stale (`stale_s`) no
-setpoint goes out (the robots hold on their watchdogs); after `abort_after_s` the gait aborts.
+status), answered with the gait's own dict. Safety (DESIGN.md §8): while the object state is
+stale (`stale_s`) no setpoint goes out (the robots hold on their watchdogs) and a walking gait
+aborts to a hold; so does it when a robot's state goes stale (that robot is not executing).
 The gait is built at the first valid state with C where it is measured, so a restarted planner
 never moves C back to where the run started.
 """
@@ -74,6 +75,9 @@ class PlannerService(ServiceBase):
 
         Gait(self.obj, self.dep.gait_config(), c_start(self.dep))  # warm the compiled kernels
         self.bus.subscribe(Keys.OBJECT_STATE, self.enqueue)
+        self.robot_seen: dict[str, float] = {}
+        for r in self.team.robots:
+            self.bus.subscribe(Keys.robot_state(r.id), self._on_robot)
         for cmd in COMMANDS:
             self.bus.queryable(Keys.ctl("planner", cmd),
                                lambda q, c=cmd: self.queue.put((QUERY, (c, q))))
@@ -83,6 +87,16 @@ class PlannerService(ServiceBase):
 
         self.gait = Gait(self.obj, self.dep.gait_config(), np.asarray(state.C, float).copy())
         self.log.info("gait ready, C at %s", np.round(state.C, 3).tolist())
+
+    def _on_robot(self, key: str, msg) -> None:
+        """Robot liveness only: a dict write on the zenoh thread, nothing queued."""
+        self.robot_seen[msg.robot_id] = time.monotonic()
+
+    def _abort(self, now: float, reason: str) -> None:
+        if self.gait is not None and str(self.gait.phase) not in ("IDLE", "ABORT"):
+            self.log.warning("abort: %s", reason)
+            self.gait.command("abort", now, reason=reason)
+            self.count("aborts")
 
     # --- messages ----------------------------------------------------------------------------
     def handle(self, key: str, msg: Any) -> None:
@@ -178,10 +192,11 @@ class PlannerService(ServiceBase):
             self.stale = True
             self.count("stale")
             self.log.warning("object state stale (%.2f s): no setpoints", silence)
-        if silence > self.p.abort_after_s and str(self.gait.phase) not in ("IDLE", "ABORT"):
-            self.log.warning("object state stale for %.1f s: abort", silence)
-            self.gait.command("abort", now)
-            self.count("aborts")
+            self._abort(now, f"object state stale ({silence:.2f} s)")
+        for r in self.team.robots:
+            seen = self.robot_seen.get(r.id)
+            if seen is not None and now - seen > self.p.stale_s:
+                self._abort(now, f"robot {r.id} state stale ({now - seen:.2f} s)")
         if now - self.t_status >= 1.0 / self.p.status_hz:
             self.t_status = now
             st = self.gait.status()

@@ -7,6 +7,7 @@ on the sim-only key `rw/1/sim/truth` and emulated sensors on `rw/1/sensor/imu/ob
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -34,11 +35,11 @@ class SimService(ServiceBase):
     def __init__(self, dep, svc) -> None:
         super().__init__(dep, svc)
         self.p = svc.params
-        self.tick_hz = min(self.p.rate_hz, 500.0)
+        self.tick_hz = min(self.p.rate_hz, self.p.tick_hz)
         self.world: World | None = None
         self.robot_ids = [s.robot_id for s in dep.robots()]
         self.robot_pos: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}
-        self.t_next = {"truth": 0.0, "imu": 0.0, "mocap": 0.0}
+        self.t_next = {"truth": 0.0, "imu": 0.0, "mocap": 0.0, "persist": 0.0}
         self._prev_vd: tuple[float, np.ndarray] | None = None
         self.rng = np.random.default_rng(self.p.seed)
 
@@ -66,8 +67,34 @@ class SimService(ServiceBase):
         self.world = World(obj, q_start(self.dep), c_of, dt=1.0 / self.p.rate_hz,
                            c_spin=c_spin, t0=time.monotonic(),
                            fall_nutation=math.radians(self.p.fall_nutation_deg))
+        self._resume()
         for rid in order:
             self.bus.subscribe(Keys.robot_state(rid), self.enqueue)
+
+    @property
+    def state_file(self):
+        return self.dep.run_dir / "sim-world.json"
+
+    def _resume(self) -> None:
+        """A restarted world continues from the persisted state (the physical object does not
+        jump back to the start because its simulator process restarted)."""
+        try:
+            d = json.loads(self.state_file.read_text())
+            y = np.array(d["y"], float)
+        except (OSError, ValueError, KeyError):
+            return
+        if y.shape == (10,) and np.all(np.isfinite(y)):
+            self.world.y = y
+            self.world.c_obs = self.world.truth()["C"]
+            self.log.info("resumed the world from %s", self.state_file)
+
+    def _persist(self) -> None:
+        tmp = self.state_file.with_suffix(".tmp")
+        try:
+            tmp.write_text(json.dumps({"y": self.world.y.tolist(), "t": self.world.t}))
+            tmp.replace(self.state_file)
+        except OSError:
+            pass
 
     def handle(self, key: str, msg: RobotStateMsg) -> None:
         self.robot_pos[msg.robot_id] = (msg.t_meas, np.array(msg.position),
@@ -86,10 +113,11 @@ class SimService(ServiceBase):
 
     def tick(self, now: float) -> None:
         w = self.world
-        behind = now - w.t
-        w.advance(now, max_steps=int(0.05 * self.p.rate_hz))
-        if behind > 0.05:
-            self.deadline_misses += 1  # the world could not keep real time
+        if now - w.t > self.p.max_lag_s:  # the process was starved: the world pauses rather
+            self.deadline_misses += 1      # than replay the gap late (its data stays fresh)
+            self.count("paused_ms", int((now - w.t - 1.0 / self.tick_hz) * 1e3))
+            w.t = now - 1.0 / self.tick_hz
+        w.advance(now, max_steps=int(self.p.max_lag_s * self.p.rate_hz) + 2)
         t = w.t
         if t >= self.t_next["truth"]:
             self.t_next["truth"] = t + 1.0 / self.p.truth_hz
@@ -104,6 +132,9 @@ class SimService(ServiceBase):
             tr = w.truth()
             self.bus.put(Keys.mocap("object"), MocapMsg(
                 t_meas=t, body="object", position=_l(tr["D"]), quat=_wxyz(body_rotation(q))))
+        if t >= self.t_next["persist"]:
+            self.t_next["persist"] = t + 0.05
+            self._persist()
         if t >= self.t_next["imu"]:
             self.t_next["imu"] = t + 1.0 / self.p.imu_hz
             self.bus.put(Keys.imu("object"), self._imu(t))

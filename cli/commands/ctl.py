@@ -15,7 +15,7 @@ def register(sub) -> None:
     p.add_argument("value", nargs="?", help="heading: DEG; waypoint: X,Y (m); circle: R (m)")
     p.add_argument("--router", default=None,
                    help="router endpoint (default $RW_ROUTER or tcp/127.0.0.1:7447)")
-    p.add_argument("--timeout", type=float, default=3.0)
+    p.add_argument("--timeout", type=float, default=5.0)
     add_json_flag(p)
     p.set_defaults(func=run)
 

@@ -31,7 +31,7 @@ def register(sub) -> None:
     p.add_argument("--latency-ms", type=float, default=0.0, help="actuation latency (ms)")
     p.add_argument("--tilt-mode", default="model", choices=("model", "y_g"),
                    help="tilt along the model's steepest pumping, or along y_g as the paper")
-    p.add_argument("--tilt-time", type=float, default=0.3, help="shortest tilt duration (s)")
+    p.add_argument("--tilt-time", type=float, default=0.2, help="shortest tilt duration (s)")
     p.add_argument("--friction", type=float, default=0.5, help="friction coefficient at G")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--plots", help="write the plots (PNG) into this directory")

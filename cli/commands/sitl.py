@@ -92,7 +92,8 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("run*.mcap"):
         old.unlink()
-    for old in out.glob("robot-*.json"):
+    for old in [*out.glob("run.[0-9][0-9][0-9].mcap"), *out.glob("robot-*.json"),
+                *out.glob("sim-world.json")]:
         old.unlink()
     src = config_for(setting)
     text = src.read_text()

@@ -36,7 +36,7 @@ def _row(obj: str, nutation: float, amplitude: float, loss: float, steps: int) -
     ns = argparse.Namespace(setting="single-arm-caging", object=obj, nutation=nutation,
                             amplitude=amplitude, steps=steps, loss=loss, heading=None,
                             waypoint=None, circle=None, noise=False, latency_ms=0.0,
-                            tilt_mode="model", tilt_time=0.3, friction=0.5, seed=0, plots=None)
+                            tilt_mode="model", tilt_time=0.2, friction=0.5, seed=0, plots=None)
     _, res = simulate(ns, show_progress=False)
     s = res.summary
     return {"object": obj, "nutation_deg": nutation, "loss": loss, "steps": s["steps"],
@@ -44,6 +44,22 @@ def _row(obj: str, nutation: float, amplitude: float, loss: float, steps: int) -
             "sim_amplitude_deg": s["amplitude_deg_mean"],
             "sim_amplitude_std_deg": s["amplitude_deg_std"],
             "sim_net_forward_m": s["net_forward_m"], "fell": s["fell"]}
+
+
+def eq7_fits() -> list[dict]:
+    """Fig. 7 in the model: energy change per step vs a small tilt along y_g (<= 3 cm, the
+    paper's small-tilt regime) for large-steel at amplitude 30 deg, fitted by eq. 7's affine
+    law; R^2 says how affine it is."""
+    from dynamics.object import PRESETS
+    from planner.pumping import pumping_fit
+
+    out = []
+    for nut in (20.0, 25.0, 30.0, 35.0):
+        f = pumping_fit(PRESETS["large-steel"], nut, 30.0, tilt_time=0.6, u_max=0.03, n=7)
+        out.append({"object": "large-steel", "nutation_deg": nut, "amplitude_deg": 30.0,
+                    "tilt_time_s": 0.6, "kappa_j_per_m": f["kappa_j_per_m"], "c_j": f["c_j"],
+                    "r2": f["r2"]})
+    return out
 
 
 def run(args) -> int:
@@ -70,8 +86,9 @@ def run(args) -> int:
             r["paper_predicted_forward_per_step_cm"] = pred
             rows.append(r)
             bar.advance(task)
+    fits = eq7_fits()
     if args.json:
-        emit({"rows": rows}, True)
+        emit({"rows": rows, "eq7_fit": fits}, True)
         return 0
     from rich.console import Console
     from rich.table import Table
@@ -89,4 +106,11 @@ def run(args) -> int:
                   "-" if pa is None else f"{pa:.1f}±{r['paper_amplitude_std_deg']:.1f}",
                   str(r["fell"]))
     Console().print(t)
+    t2 = Table(title="eq. 7 in the model: energy change per step vs tilt (large-steel)")
+    for col in ("theta", "kappa (J/m)", "c (J)", "R^2"):
+        t2.add_column(col)
+    for f in fits:
+        t2.add_row(f"{f['nutation_deg']:.0f}", f"{f['kappa_j_per_m']:.3f}", f"{f['c_j']:.2e}",
+                   f"{f['r2']:.5f}")
+    Console().print(t2)
     return 0

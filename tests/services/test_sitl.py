@@ -1,0 +1,87 @@
+"""SITL end to end: the services as separate processes over a real zenoh router walk the
+object; the report from the log agrees with the closed-loop simulation; SIGKILL of any one
+service leaves the robots holding, the launcher restarts it, the run stops safely or goes on,
+and the log stays readable."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from mcap.reader import make_reader
+
+from analysis.report import KEYS
+from cli.commands.sitl import run_sitl
+from services.mcaplog import log_files
+
+
+def _check_log(out) -> None:
+    for f in log_files(out / "run.mcap"):
+        with open(f, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+        if summary is None:  # a torn file (killed logger) still reads with the stream reader
+            continue
+        assert all(c.schema_id != 0 for c in summary.channels.values())
+
+
+@pytest.mark.sitl
+def test_short_sitl_walk_end_to_end(tmp_path):
+    rep = run_sitl("single-arm-caging", "sim", 20.0, tmp_path)
+    assert set(KEYS) <= set(rep)
+    assert rep["steps"] >= 5, rep["phases"]
+    assert not rep["fell"] and rep["abort_reasons"] == []
+    assert "WALK" in rep["phases"] and rep["phases"][-1] in ("STOP", "RAISE", "IDLE")
+    assert 30.0 < rep["amplitude_deg_mean"] < 50.0  # the gait's 40 deg setpoint
+    assert rep["net_forward_m"] > 0.02
+    assert rep["decode_errors"] == 0 and rep["log_complete"]
+    assert rep["latency_ms_p50"] is not None and rep["latency_ms_p50"] < 20.0
+    assert list(rep["robots"]) == ["arm0"] and rep["robots"]["arm0"]["rejected"] == 0
+    for f in ("run.mcap", "report.json", "report.md", "fig9a_path.png",
+              "fig9b_spin_nutation.png"):
+        assert (tmp_path / f).is_file(), f
+    assert json.loads((tmp_path / "report.json").read_text())["steps"] == rep["steps"]
+    _check_log(tmp_path)
+    # the report command reads the same log to the same figures
+    r = subprocess.run([sys.executable, "-m", "cli.main", "report", str(tmp_path / "run.mcap"),
+                        "--json"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    again = json.loads(r.stdout)
+    assert again["steps"] == rep["steps"]
+    assert again["net_forward_m"] == pytest.approx(rep["net_forward_m"])
+
+
+@pytest.mark.sitl
+@pytest.mark.slow
+def test_make_sitl_walks_30_steps_and_agrees_with_simulate(tmp_path):
+    rep = run_sitl("single-arm-caging", "sim", 60.0, tmp_path)
+    assert rep["steps"] >= 30 and not rep["fell"]
+    r = subprocess.run([sys.executable, "-m", "cli.main", "simulate", "--setting",
+                        "single-arm-caging", "--steps", str(rep["steps"]), "--json"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    sim = json.loads(r.stdout)
+    assert sim["steps"] == rep["steps"]
+    assert rep["amplitude_deg_mean"] == pytest.approx(sim["amplitude_deg_mean"], abs=1.0)
+    assert rep["amplitude_deg_std"] < 1.0
+    assert rep["forward_per_step_m"] == pytest.approx(sim["forward_per_step_m"], rel=0.3)
+    assert rep["net_forward_m"] == pytest.approx(sim["net_forward_m"], rel=0.3)
+
+
+@pytest.mark.sitl
+@pytest.mark.slow
+@pytest.mark.parametrize("victim", ["estimator", "planner", "robot-arm0", "sim", "logger",
+                                    "router"])
+def test_sigkill_of_any_service_mid_walk_is_survived(tmp_path, victim):
+    rep = run_sitl("single-arm-caging", "sim", 24.0, tmp_path, kill=[(14.0, victim)])
+    assert rep["restarts"][victim] >= 1  # the launcher brought it back
+    assert not rep["fell"]
+    assert rep["decode_errors"] == 0
+    _check_log(tmp_path)
+    holds = rep["health"].get("robot-arm0", {}).get("counters", {}).get("holds", 0)
+    if victim == "logger":  # not on the control path: the walk goes on through the restart
+        assert rep["abort_reasons"] == [] and rep["steps"] >= 10
+        assert len(rep["log_files"]) == 2
+    else:  # the control path broke: the robot held and the gait stopped safely
+        assert "ABORT" in rep["phases"] or holds >= 1, (rep["phases"], rep["health"])
