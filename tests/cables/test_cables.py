@@ -7,6 +7,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dynamics import dae
 from dynamics.kinematics import configuration, consistent_velocity, points
@@ -315,3 +317,24 @@ def test_measured_tensions_of_a_mixed_team():
     assert est == pytest.approx([tg[0].tension_n, tg[1].tension_n], rel=1e-9)
     assert measured_tensions(team, [t.position for t in tg], C, [None, RobotMeasurement()]) \
         == [None, None]
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(2, 4), angle=st.floats(40.0, 150.0), tilt=st.floats(-40.0, 40.0),
+       heading=st.floats(-3.0, 3.0), seed=st.integers(0, 10_000))
+def test_solver_meets_any_reachable_force_with_no_more_tension(n, angle, tilt, heading, seed):
+    # a force made from positive tensions (plus a ground share) is met exactly, within the
+    # bounds, and with no more total tension than the tensions that made it
+    rng = np.random.default_rng(seed)
+    U = cables.cable_directions(n, math.radians(angle), math.radians(tilt), heading)
+    g_hat = np.array([math.cos(heading) * 0.7, math.sin(heading) * 0.7, 0.714])
+    g_hat /= np.linalg.norm(g_hat)
+    t_true = rng.uniform(0.5, 5.0, n)
+    s = rng.uniform(-2.0, 2.0)
+    F = t_true @ U - s * g_hat
+    sol = cables.solve_tensions(U, F, g_hat, 0.1, 10.0)
+    assert sol.feasible
+    assert sol.residual < 1e-9 * (1 + np.linalg.norm(F))
+    assert np.all(sol.tensions >= 0.1 - 1e-9) and np.all(sol.tensions <= 10.0 + 1e-9)
+    assert sol.tensions.sum() <= t_true.sum() + 1e-7
+    assert sol.internal_force >= -1e-9
