@@ -270,6 +270,8 @@ class ImuBridge:
         self._opened_at = 0.0
         self._backoff = 0.1
         self._next_open = 0.0
+        self._logged: dict[str, int] = {}
+        self._next_log = 0.0
 
     # ---- frame path (usable without a bus) -------------------------------------------------
     def process(self, msg: Any, t_rx: float) -> ImuSample | None:
@@ -298,6 +300,20 @@ class ImuBridge:
         except Exception:          # a consumer bug must not stop the bridge
             log.exception("on_sample failed")
         return s
+
+    def log_drops(self, now: float, every_s: float = 5.0) -> None:
+        """One warning per `every_s` with the frames dropped since the last one, by reason."""
+        if now < self._next_log:
+            return
+        self._next_log = now + every_s
+        keys = ("foreign_id", "bad_length", "crc", "group_crc", "incomplete", "duplicate",
+                "wrong_node", "out_of_order", "samples_missed")
+        delta = {k: self.counters[k] - self._logged.get(k, 0) for k in keys}
+        delta = {k: v for k, v in delta.items() if v}
+        if delta:
+            log.warning("IMU frames dropped in the last %.0f s: %s", every_s,
+                        ", ".join(f"{k} {v}" for k, v in delta.items()))
+            self._logged.update({k: self.counters[k] for k in keys})
 
     def check_stale(self, now: float) -> None:
         last = self.assembler.last_sample_rx
@@ -368,6 +384,7 @@ class ImuBridge:
         if msg is not None:
             self.process(msg, now)
         self.check_stale(now)
+        self.log_drops(now)
         last = self._last_frame_rx if self._last_frame_rx is not None else self._opened_at
         if now - last > self.cfg.reopen_after_s:
             self.last_error = f"no frames for {now - last:.1f} s"

@@ -267,3 +267,24 @@ def test_bridge_reads_a_python_can_bus_and_reopens_after_errors() -> None:
     assert len(got) >= 40
     assert h["open_failures"] == 2 and h["bus_errors"] == 1 and h["reopens"] >= 1
     assert len(opened) >= 2
+
+
+def test_config_from_a_dict_and_clear_errors() -> None:
+    cfg = BridgeConfig.from_dict({"interface": "socketcand", "channel": "can0",
+                                  "host": "127.0.0.1", "port": 29536, "node_id": 3})
+    assert cfg.interface == "socketcand" and cfg.node_id == 3
+    assert cfg.options == {"host": "127.0.0.1", "port": 29536}
+    with pytest.raises(ValueError, match="node_id must be 0..15"):
+        BridgeConfig(node_id=16)
+    with pytest.raises(ValueError, match="time_base must be"):
+        BridgeConfig(time_base="wall")
+
+
+def test_drops_are_logged_once_per_period(caplog: pytest.LogCaptureFixture) -> None:
+    br, _ = make_bridge()
+    for k in range(50):
+        br.process(msg(0x100, b"\x00" * 8), k * 0.01)     # CRC failures
+        br.log_drops(k * 0.01, every_s=1.0)
+    warnings = [r for r in caplog.records if "dropped" in r.getMessage()]
+    assert len(warnings) == 1 and "crc 1" in warnings[0].getMessage()
+    assert br.counters["crc"] == 50

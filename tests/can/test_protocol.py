@@ -149,13 +149,24 @@ def test_quantisation_rounds_half_away_and_saturates() -> None:
     assert s.status & 8 and not s.status & 4     # SATURATED set, FUSION_OK cleared
 
 
-def test_bus_load_arithmetic() -> None:
-    """>= 200 samples/s in classic CAN at 1 Mbit/s, worst-case bit stuffing (docs/adr)."""
-    bits_unstuffed = 1 + 11 + 1 + 1 + 1 + 4 + 64 + 15          # SOF..CRC, stuffing applies
-    frame_bits = bits_unstuffed + (bits_unstuffed - 1) // 4 + 1 + 2 + 7 + 3   # + delim ACK EOF IFS
-    assert frame_bits == 135
-    load = 200 * FRAMES_PER_SAMPLE * frame_bits / 1e6
-    assert load < 0.15                                        # 13.5 % of the bus
+def classic_frame_bits(n_data: int) -> int:
+    """Bits on the wire of a classic base frame with worst-case bit stuffing, incl. IFS."""
+    stuffed = 1 + 11 + 1 + 1 + 1 + 4 + 8 * n_data + 15      # SOF .. CRC
+    return stuffed + (stuffed - 1) // 4 + 1 + 2 + 7 + 3     # + CRC delim, ACK, EOF, IFS
+
+
+def test_bus_load_at_200_samples_per_s_from_the_dbc() -> None:
+    """The classic frames of one sample, as the DBC declares them, fit 200 samples/s on a
+    1 Mbit/s bus with room to spare (docs/adr/0001: 135 bits/frame, 13.5 %)."""
+    db = cantools.database.load_file(str(DBC_PATH))
+    classic = [m for m in db.messages if not m.is_fd]
+    assert len(classic) == FRAMES_PER_SAMPLE
+    bits_per_sample = sum(classic_frame_bits(m.length) for m in classic)
+    assert classic_frame_bits(8) == 135
+    load = 200 * bits_per_sample / 1e6
+    assert load < 0.15, f"{load:.1%} of 1 Mbit/s"
+    fd = db.get_message_by_name("IMU_FD_SAMPLE")
+    assert fd.is_fd and fd.length == 32     # the CAN-FD option carries a sample in one frame
 
 
 def test_c_library_passes_its_tests_on_the_shared_vectors() -> None:
