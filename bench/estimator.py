@@ -57,20 +57,16 @@ def evaluate(obj: ObjectModel, truth: Truth, mode: str, seed: int,
     mocap = MocapSpec(dropouts=[dropout] if dropout else [])
     obs = EstimatedObserver(obj, seed=seed, mode=mode, mocap=mocap)
     est = obs.estimator
-    n_in = 0
-    wall = 0.0
+    # the sensors first, so that the estimator alone is timed (one clock read per run)
+    delivered = [obs.sample(float(t), y) for t, y in zip(truth.t, truth.y, strict=True)]
+    n_in = sum(len(s) for s in delivered)
     rows = []
-    for k in range(len(truth.t)):
-        t = float(truth.t[k])
-        y = truth.y[k]
-        samples = obs.sample(t, y)
-        n_in += len(samples)
-        w0 = time.process_time()
+    w0 = time.process_time()
+    for k, samples in enumerate(delivered):
         obs.feed(samples)
-        st = est.state(t) if k % READ_EVERY == 0 else None
-        wall += time.process_time() - w0
-        if st is not None:
-            rows.append((k, st))
+        if k % READ_EVERY == 0:
+            rows.append((k, est.state(float(truth.t[k]))))
+    wall = time.process_time() - w0
     e_phi, e_th, e_psi, e_pd, e_en, e_g, en_true, g_drop = [], [], [], [], [], [], [], []
     for k, st in rows:
         t = float(truth.t[k])

@@ -12,6 +12,7 @@ import logging
 import os
 import queue
 import signal
+import sys
 import threading
 import time
 from typing import Any
@@ -97,6 +98,9 @@ class ServiceBase:
 
     # --- lifecycle ---------------------------------------------------------------------------
     def run(self) -> int:
+        # zenoh's callback threads need the GIL to enqueue: a short switch interval keeps a
+        # busy main thread from delaying them by the default 5 ms (the bus latency's p99)
+        sys.setswitchinterval(0.0005)
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self.request_stop)
             signal.signal(signal.SIGINT, self.request_stop)

@@ -11,6 +11,7 @@ complete one.
 from __future__ import annotations
 
 import json
+import struct
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -62,6 +63,7 @@ class McapLog:
         self._f = open(path, "wb")  # noqa: SIM115 - kept open for the writer's life
         self._w = Writer(self._f, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="rockwalk")
+        self._fast = _fast_adder(self._w, self.chunk_bytes)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._t_flush = time.monotonic()
@@ -95,8 +97,11 @@ class McapLog:
         self._add(self._channel(topic, schema, schema_data, "json"), data, log_time_ns)
 
     def _add(self, cid: int, data: bytes, log_time_ns: int) -> None:
-        self._w.add_message(cid, log_time=log_time_ns, data=data, publish_time=log_time_ns,
-                            sequence=self.count & 0xFFFFFFFF)
+        if self._fast is not None:
+            self._fast(cid, log_time_ns, data, self.count & 0xFFFFFFFF)
+        else:
+            self._w.add_message(cid, log_time=log_time_ns, data=data,
+                                publish_time=log_time_ns, sequence=self.count & 0xFFFFFFFF)
         self.count += 1
         if self.count % 512 == 0:
             self.maybe_flush()
@@ -115,6 +120,50 @@ class McapLog:
     def close(self) -> None:
         self._w.finish()
         self._f.close()
+
+
+_MSG = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish time
+
+
+def _fast_adder(w: Writer, chunk_bytes: int):
+    """The Writer's add_message without its per-field Python record builder: the same bytes,
+    statistics, message index and chunking, ~5x faster (the logger's hot path). Relies on the
+    internals of mcap 1.6 (pinned); returns None, and the public path is used, if they differ."""
+    try:
+        stats = w._Writer__statistics
+        cb = w._Writer__chunk_builder
+        finalize = w._Writer__finalize_chunk
+        buf_of = lambda: cb.record_writer._buffer  # noqa: E731 - replaced on every chunk
+        buf_of().tell()
+        from mcap.records import MessageIndex
+    except AttributeError:
+        return None
+    counts = stats.channel_message_counts
+    pack = _MSG.pack
+
+    def add(cid: int, log_time: int, data: bytes, seq: int) -> None:
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        counts[cid] += 1
+        stats.message_count += 1
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        buf = buf_of()
+        idx = cb.message_indices.get(cid)
+        if idx is None:
+            idx = cb.message_indices[cid] = MessageIndex(channel_id=cid, records=[])
+        idx.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(pack(5, 22 + len(data), cid, seq, log_time, log_time))
+        buf.write(data)
+        if buf.tell() > chunk_bytes:
+            finalize()
+
+    return add
 
 
 def _stream(path: Path) -> Iterator[tuple[str, Schema | None, Channel, Message]]:

@@ -156,3 +156,24 @@ def test_rotation_by_size_keeps_every_file_readable(tmp_path):
         with open(f, "rb") as fh:
             total += sum(1 for _ in make_reader(fh).iter_messages())
     assert total == 6000
+
+
+def test_fast_message_path_writes_what_the_public_writer_writes(tmp_path):
+    data = m.encode(_robot(1.0))
+    out = {}
+    for fast in (True, False):
+        p = tmp_path / f"{fast}.mcap"
+        log = McapLog(p, chunk_bytes=1 << 14)
+        if not fast:
+            log._fast = None
+        for k in range(5000):
+            log.write_bus(f"rw/1/robot/r{k & 3}/state", data, 1000 + k)
+        log.close()
+        with open(p, "rb") as f:
+            r = make_reader(f)
+            st = r.get_summary().statistics
+            out[fast] = ([(c.topic, x.log_time, x.sequence, x.data)
+                          for _s, c, x in r.iter_messages()],
+                         st.message_count, dict(st.channel_message_counts))
+    assert out[True] == out[False]
+    assert out[True][1] == 5000
