@@ -104,6 +104,7 @@ class Px4Robot(Robot):
         self._system: Any = None
         self._plugins: dict[str, Any] = {}
         self._tasks: list[asyncio.Task[Any]] = []
+        self._inflight: set[asyncio.Future[Any]] = set()
         self._tel: dict[str, Any] = {}
         self._tel_t: dict[str, float] = {}
         self._statustexts: deque[str] = deque(maxlen=20)
@@ -185,11 +186,11 @@ class Px4Robot(Robot):
             is_int = name in INT_PARAMS or isinstance(value, int) and not isinstance(value, bool)
             try:
                 if is_int:
-                    await par.set_param_int(name, int(value))
-                    back: int | float = await par.get_param_int(name)
+                    await self._io(par.set_param_int(name, int(value)))
+                    back: int | float = await self._io(par.get_param_int(name))
                 else:
-                    await par.set_param_float(name, float(value))
-                    back = await par.get_param_float(name)
+                    await self._io(par.set_param_float(name, float(value)))
+                    back = await self._io(par.get_param_float(name))
             except Exception as e:
                 raise RobotError(f"robot {self.robot_id}: setting PX4 parameter {name}={value} "
                                  f"failed: {e}") from e
@@ -201,6 +202,14 @@ class Px4Robot(Robot):
             got[name] = back
         self.params_read_back = got
         return got
+
+    def _io(self, coro: Any) -> Any:
+        """Run one MAVSDK call (a blocking C call in an executor thread) so that close() can
+        wait for it: a call still running when the Mavsdk instance is destroyed never returns."""
+        task = asyncio.ensure_future(coro)
+        self._inflight.add(task)
+        task.add_done_callback(self._inflight.discard)
+        return asyncio.shield(task)
 
     async def _pump(self, name: str, gen: Any) -> None:
         try:
@@ -260,7 +269,7 @@ class Px4Robot(Robot):
                 int(t * 1e6), PositionBody(float(n), float(e), float(d)),
                 AngleBody(roll, pitch, yaw), Covariance([math.nan]), 0)
             try:
-                await mocap.set_vision_position_estimate(est)
+                await self._io(mocap.set_vision_position_estimate(est))
                 self._mocap_sent_t = t
                 self.counters["vision_sent"] += 1
             except Exception:  # noqa: BLE001 - counted; the link state shows the cause
@@ -281,7 +290,7 @@ class Px4Robot(Robot):
 
     async def arm(self) -> None:
         try:
-            await self._plugins["action"].arm()
+            await self._io(self._plugins["action"].arm())
         except Exception as e:
             raise RobotError(f"robot {self.robot_id}: PX4 refused to arm: {e}; "
                              f"{list(self._statustexts)[-2:]}") from e
@@ -292,8 +301,8 @@ class Px4Robot(Robot):
         p0, _ = self._vehicle_world()
         self._ground_z = float(p0[2])
         try:
-            await act.set_takeoff_altitude(alt)
-            await act.takeoff()
+            await self._io(act.set_takeoff_altitude(alt))
+            await self._io(act.takeoff())
         except Exception as e:
             raise RobotError(f"robot {self.robot_id}: takeoff refused: {e}; "
                              f"{list(self._statustexts)[-2:]}") from e
@@ -313,7 +322,7 @@ class Px4Robot(Robot):
         await self._send_vehicle_sp()
         await asyncio.sleep(0.3)  # PX4 wants the stream alive before the switch
         try:
-            await self._plugins["offboard"].start()
+            await self._io(self._plugins["offboard"].start())
         except Exception as e:
             self.watchdog = IDLE
             raise RobotError(f"robot {self.robot_id}: PX4 refused offboard: {e}; "
@@ -392,9 +401,9 @@ class Px4Robot(Robot):
         n, e, d = (float(x) for x in world_to_ned(p))
         vn, ve, vd = (float(x) for x in world_to_ned(v))
         an, ae, ad = (float(x) for x in world_to_ned(a))
-        await self._plugins["offboard"].set_position_velocity_acceleration_ned(
+        await self._io(self._plugins["offboard"].set_position_velocity_acceleration_ned(
             PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw),
-            AccelerationNed(an, ae, ad))
+            AccelerationNed(an, ae, ad)))
         self.counters["setpoints_sent"] += 1
 
     async def _setpoint_loop(self) -> None:
@@ -439,7 +448,7 @@ class Px4Robot(Robot):
             self._planner_t = time.monotonic()  # restart the silence clock toward landing
         else:
             try:
-                await self._plugins["action"].hold()
+                await self._io(self._plugins["action"].hold())
             except Exception as e:
                 raise RobotError(f"robot {self.robot_id}: hold refused: {e}") from e
 
@@ -447,7 +456,7 @@ class Px4Robot(Robot):
         self.watchdog = LAND
         self._offboard = False
         try:
-            await self._plugins["action"].land()
+            await self._io(self._plugins["action"].land())
         except Exception as e:  # noqa: BLE001 - retried by the loop through finish()
             self._statustexts.append(f"land command failed: {e!r}")
 
@@ -467,7 +476,7 @@ class Px4Robot(Robot):
             t_end = time.monotonic() + 5.0
             while self._tel.get("armed") and time.monotonic() < t_end:
                 with contextlib.suppress(Exception):
-                    await self._plugins["action"].disarm()
+                    await self._io(self._plugins["action"].disarm())
                 await asyncio.sleep(0.2)
             if self._tel.get("armed"):
                 raise RobotError(f"robot {self.robot_id}: still armed after landing")
@@ -516,6 +525,8 @@ class Px4Robot(Robot):
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks.clear()
+        if self._inflight:  # MAVSDK commands time out after ~2 s (4 sends 0.5 s apart)
+            await asyncio.wait(set(self._inflight), timeout=6.0)
         if self._sdk is not None:
             self._sdk.destroy()
             self._sdk = None

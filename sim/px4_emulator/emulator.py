@@ -402,6 +402,7 @@ class Px4Emulator:
         # losing the position estimate in the air: descend (PX4's land/descend failsafe)
         if self.armed and not self._landed() and not pos_ok and self.mode != "AUTO.LAND":
             self.failsafe = "no_position"
+            self.counters["failsafes"] += 1
             self._statustext(2, "Failsafe: no local position, landing")
             self._set_mode("AUTO.LAND", "position lost")
 

@@ -122,3 +122,31 @@ async def mocap_feed(emu: Px4Emulator, push: Callable[[float, np.ndarray, np.nda
 @pytest.fixture
 def mocap() -> Callable[..., Any]:
     return mocap_feed
+
+
+def run_bounded(coro: Any, timeout: float) -> Any:
+    """asyncio.run with a hard bound: the test fails after `timeout` s, and a MAVSDK call still
+    blocked in an executor thread cannot hang the process (asyncio.run would wait for it)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    loop = asyncio.new_event_loop()
+    executor = ThreadPoolExecutor(max_workers=16, thread_name_prefix="px4-test")
+    loop.set_default_executor(executor)
+    try:
+        return loop.run_until_complete(asyncio.wait_for(coro, timeout))
+    finally:
+        try:
+            pending = [t for t in asyncio.all_tasks(loop) if not t.done()]
+            for t in pending:
+                t.cancel()
+            if pending:
+                loop.run_until_complete(asyncio.wait(pending, timeout=5.0))
+            loop.run_until_complete(loop.shutdown_asyncgens())
+        finally:
+            executor.shutdown(wait=False, cancel_futures=True)
+            loop.close()
+
+
+@pytest.fixture
+def arun() -> Callable[[Any, float], Any]:
+    return run_bounded

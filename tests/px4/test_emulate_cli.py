@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
 import subprocess
 import sys
@@ -36,7 +35,7 @@ def _free_pair() -> int:
     raise RuntimeError("no two consecutive free UDP ports")
 
 
-def test_two_standalone_vehicles_flown_by_mavsdk() -> None:
+def test_two_standalone_vehicles_flown_by_mavsdk(arun) -> None:
     port = _free_pair()
     proc = subprocess.Popen(
         [sys.executable, "-m", "cli.main", "emulate", "px4", "--port", str(port), "--count", "2",
@@ -71,7 +70,7 @@ def test_two_standalone_vehicles_flown_by_mavsdk() -> None:
                 sdk.destroy()
 
     try:
-        alt = asyncio.run(asyncio.wait_for(fly(), 30))
+        alt = arun(fly(), 30)
         out, err = proc.communicate(timeout=25)
     finally:
         if proc.poll() is None:

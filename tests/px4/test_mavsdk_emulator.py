@@ -43,7 +43,7 @@ async def first(gen: Any, cond: Any = lambda v: True, timeout: float = 10.0) -> 
     return await asyncio.wait_for(run(), timeout)
 
 
-def test_full_flight_through_mavsdk(make_emulator) -> None:
+def test_full_flight_through_mavsdk(make_emulator, arun) -> None:
     emu = make_emulator(position=(2.0, -1.0, 0.0))
 
     async def main() -> None:
@@ -103,10 +103,10 @@ def test_full_flight_through_mavsdk(make_emulator) -> None:
         finally:
             sdk.destroy()
 
-    asyncio.run(asyncio.wait_for(main(), 80))
+    arun(main(), 80)
 
 
-def test_refusals_through_mavsdk(make_emulator) -> None:
+def test_refusals_through_mavsdk(make_emulator, arun) -> None:
     emu = make_emulator(gps=False, px4_params={"EKF2_EV_CTRL": 11, "EKF2_HGT_REF": 3})
 
     async def main() -> None:
@@ -132,10 +132,10 @@ def test_refusals_through_mavsdk(make_emulator) -> None:
         finally:
             sdk.destroy()
 
-    asyncio.run(asyncio.wait_for(main(), 60))
+    arun(main(), 60)
 
 
-def test_connecting_to_nothing_times_out() -> None:
+def test_connecting_to_nothing_times_out(arun) -> None:
     # a port nobody sends to: MAVSDK finds no autopilot and says so (None), quickly
     async def probe() -> None:
         import socket
@@ -153,4 +153,4 @@ def test_connecting_to_nothing_times_out() -> None:
         finally:
             sdk.destroy()
 
-    asyncio.run(asyncio.wait_for(probe(), 10))
+    arun(probe(), 10)

@@ -62,7 +62,7 @@ def test_registered_and_config_errors() -> None:
                                   "attachment_offset": [0, 0]})
 
 
-def test_no_vehicle_is_a_clear_error() -> None:
+def test_no_vehicle_is_a_clear_error(arun) -> None:
     import socket
 
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -79,10 +79,10 @@ def test_no_vehicle_is_a_clear_error() -> None:
         finally:
             await robot.close()
 
-    asyncio.run(asyncio.wait_for(main(), 10))
+    arun(main(), 10)
 
 
-def test_full_flight_with_the_px4_backend(make_emulator, mocap) -> None:
+def test_full_flight_with_the_px4_backend(make_emulator, mocap, arun) -> None:
     emu = indoor(make_emulator, position=(0.5, 0.5, 0.0))
     offset = np.array([0.0, 0.0, -0.3])  # caging: C 0.3 m below the vehicle
     robot = robot_for(emu, attachment_offset=offset.tolist())
@@ -146,10 +146,11 @@ def test_full_flight_with_the_px4_backend(make_emulator, mocap) -> None:
             feed.cancel()
             await robot.close()
 
-    asyncio.run(asyncio.wait_for(main(), 100))
+    arun(main(), 100)
 
 
-def test_watchdog_holds_then_lands_a_vehicle_whose_planner_stopped(make_emulator, mocap) -> None:
+def test_watchdog_holds_then_lands_a_vehicle_whose_planner_stopped(
+        make_emulator, mocap, arun) -> None:
     emu = indoor(make_emulator)
     robot = robot_for(emu)
 
@@ -206,10 +207,10 @@ def test_watchdog_holds_then_lands_a_vehicle_whose_planner_stopped(make_emulator
             feed.cancel()
             await robot.close()
 
-    asyncio.run(asyncio.wait_for(main(), 100))
+    arun(main(), 100)
 
 
-def test_two_vehicles_one_process_and_thrust_under_cable_load(make_emulator, mocap) -> None:
+def test_two_vehicles_one_process_and_thrust_under_cable_load(make_emulator, mocap, arun) -> None:
     e1 = indoor(make_emulator, sysid=1, position=(-1.0, 0.0, 0.0))
     e2 = indoor(make_emulator, sysid=2, position=(1.0, 0.0, 0.0))
     r1, r2 = robot_for(e1, "q1"), robot_for(e2, "q2")
@@ -249,13 +250,13 @@ def test_two_vehicles_one_process_and_thrust_under_cable_load(make_emulator, moc
                 t.cancel()
             await asyncio.gather(r1.close(), r2.close())
 
-    asyncio.run(asyncio.wait_for(main(), 110))
+    arun(main(), 110)
 
 
-def test_link_lost_on_one_vehicle(make_emulator, mocap) -> None:
+def test_link_lost_on_one_vehicle(make_emulator, mocap, arun) -> None:
     """Vehicle 1 loses its radio mid-flight: its backend reports the link down, PX4's own
-    offboard-loss failsafe holds and then lands it; vehicle 2 is told to hold and lands on
-    command. Both end on the ground, disarmed."""
+    failsafe lands it; vehicle 2 is told to hold, then its watchdog lands it. Both end on the
+    ground, disarmed."""
     e1 = indoor(make_emulator, sysid=1, position=(-1.0, 0.0, 0.0))
     e2 = indoor(make_emulator, sysid=2, position=(1.0, 0.0, 0.0))
     fast = {"px4_params": {"COM_FAIL_ACT_T": 1.0}}
@@ -279,14 +280,21 @@ def test_link_lost_on_one_vehicle(make_emulator, mocap) -> None:
             assert not st1.ok and time.monotonic() - t_cut < 1.6
             await r2.hold()  # what the robot service does when a teammate is lost
             assert r2.watchdog == "hold"
+            await asyncio.sleep(1.0)
+            assert np.linalg.norm(e2.snapshot()["position"] - c2) < 0.1  # vehicle 2 holds
+            assert np.linalg.norm(e2.snapshot()["velocity"]) < 0.1
             # vehicle 1: no setpoints reach it any more -> PX4's failsafe: hold, then land
             t_end = time.monotonic() + 15
             while e1.snapshot()["armed"] and time.monotonic() < t_end:
                 await asyncio.sleep(0.1)
             s1 = e1.snapshot()
-            assert e1.counters["failsafes"] == 1 and not s1["armed"] and s1["landed"]
-            assert any("offboard signal lost" in t for t in e1.statustexts)
-            assert np.linalg.norm(e2.snapshot()["position"] - c2) < 0.1  # vehicle 2 held
+            # the mocap went over the same link: whichever of PX4's failsafes fires first
+            # (offboard loss -> hold -> land, or position loss -> land) brings it down
+            assert e1.counters["failsafes"] >= 1 and not s1["armed"] and s1["landed"], (
+                s1, e1.statustexts)
+            assert any(t.startswith("Failsafe") for t in e1.statustexts)
+            # no planner after the hold: vehicle 2's watchdog lands it 3 s later
+            assert r2.watchdog == "land" and r2.counters["watchdog_lands"] == 1
             await r2.finish()
             e1.set_link(True)
             await r1.finish()  # link back: it sees the vehicle landed and disarmed
@@ -296,4 +304,4 @@ def test_link_lost_on_one_vehicle(make_emulator, mocap) -> None:
                 t.cancel()
             await asyncio.gather(r1.close(), r2.close())
 
-    asyncio.run(asyncio.wait_for(main(), 110))
+    arun(main(), 110)
