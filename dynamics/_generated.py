@@ -332,3 +332,100 @@ def energy(x_D, y_D, psi, theta, phi, xd_D, yd_D, psid, thetad, phid, m, R, L, x
     x16 = x1*x7
     E[0] = (1/2)*m*((-thetad*(-R*x4 + x3 + x4*x6) + x0*x1*x2)**2 + (psid*(x10*x_CM + x14*x8 + x3*x7) + x13*x9 + x2*(x10*x4 + x8) - yd_D)**2 + (-psid*(x14*x15 - x16*x_CM + x3*x9) + x13*x7 + x2*(-x15 + x16*x4) + xd_D)**2)
     E[1] = g*m*(R*x0 + x11 - x12)
+
+
+def pm_angle(s_psi, c_psi, s_theta, c_theta, s_phi, c_phi, R, L, x_CM, z_CM):
+    x0 = s_theta*z_CM
+    x1 = c_phi*c_psi
+    x2 = c_theta*x_CM
+    x3 = c_phi*x_CM
+    x4 = -c_theta*z_CM + s_theta*x3
+    x5 = -c_theta*s_phi*s_psi + x1
+    x6 = c_psi*s_phi
+    x7 = c_phi*s_psi
+    x8 = c_theta*x6 + x7
+    x9 = -R*c_theta
+    x10 = s_phi*s_theta
+    x11 = R*c_theta
+    x12 = R*s_psi
+    x13 = R*c_psi
+    x14 = L*s_theta
+    x15 = -R*s_phi*s_psi + c_psi*x14 + x1*x11
+    x16 = L*c_theta - R*c_phi*s_theta
+    x17 = -s_phi*x13 - s_psi*x14 - x11*x7
+    return (
+        -c_psi*x0 + s_phi*s_psi*x_CM - x1*x2,
+        s_psi*x4,
+        -x5*x_CM,
+        -s_psi*x0 - x2*x7 - x6*x_CM,
+        -c_psi*x4,
+        -x8*x_CM,
+        -c_theta*x3 - x0 - x9,
+        x10*x_CM,
+        -c_psi*x11,
+        s_theta*x12,
+        -x13,
+        -s_psi*x11,
+        -s_theta*x13,
+        -x12,
+        -x15,
+        -s_psi*x16,
+        -R*x5,
+        x17,
+        c_psi*x16,
+        -R*x8,
+        x17,
+        x15,
+        -c_phi*x11 - x14 - x9,
+        R*x10,
+    )
+
+
+def pm_rate(s_psi, c_psi, s_theta, c_theta, s_phi, c_phi, psid, thetad, phid, R, L, x_CM, z_CM):
+    x0 = s_phi*s_psi
+    x1 = s_theta*thetad
+    x2 = c_psi*s_phi
+    x3 = c_phi*s_psi
+    x4 = c_theta*x3
+    x5 = x2 + x4
+    x6 = c_theta*x2 + x3
+    x7 = psid*x6
+    x8 = phid*x_CM
+    x9 = s_theta*z_CM
+    x10 = c_phi*x_CM
+    x11 = thetad*(c_theta*x10 + x9)
+    x12 = c_theta*z_CM
+    x13 = s_theta*x10
+    x14 = -x12 + x13
+    x15 = c_psi*x14
+    x16 = x2*x_CM
+    x17 = c_phi*c_psi
+    x18 = c_theta*x17
+    x19 = -x0 + x18
+    x20 = -c_theta*x0 + x17
+    x21 = psid*x20
+    x22 = phid*s_theta
+    x23 = s_psi*x14
+    x24 = c_theta*s_phi
+    x25 = R*s_theta
+    x26 = phid*psid
+    x27 = psid**2
+    x28 = c_theta*s_psi
+    x29 = thetad**2
+    x30 = 2*psid
+    x31 = c_psi*c_theta
+    x32 = 2*phid
+    x33 = R*phid**2
+    x34 = L*s_theta
+    x35 = x29*(R*c_phi*c_theta + x34)
+    x36 = R*x32
+    x37 = thetad*x30*(L*c_theta - c_phi*x25)
+    return (
+        psid*(psid*(s_psi*x9 + x16 + x4*x_CM) + thetad*x15 + x6*x8) + thetad*(psid*x15 + s_psi*x11 - s_theta*x0*x8) + x8*(phid*x5 - x0*x1 + x7),
+        -psid*(psid*(c_psi*x9 - x0*x_CM + x18*x_CM) - thetad*x23 + x20*x8) + thetad*(-c_psi*x11 + psid*x23 + x16*x22) - x8*(phid*x19 - x1*x2 + x21),
+        thetad*(-thetad*(x12 - x13 + x25) + x24*x8) + x8*(c_phi*x22 + thetad*x24),
+        R*(c_psi*x1*x30 + s_psi*x26 + x27*x28 + x28*x29),
+        R*(-c_psi*x26 + 2*psid*s_psi*s_theta*thetad - x27*x31 - x29*x31),
+        -c_psi*x37 + s_psi*x35 - thetad*x0*x25*x32 + x27*(R*x2 + R*x4 + s_psi*x34) + x33*x5 + x36*x7,
+        2*R*c_psi*phid*s_phi*s_theta*thetad - c_psi*x35 - s_psi*x37 - x19*x33 - x21*x36 - x27*(-R*x0 + R*x18 + c_psi*x34),
+    )

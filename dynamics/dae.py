@@ -10,11 +10,17 @@ with zeta = -c_spin * phi_dot on the spin (rolling resistance) plus J_C^T F for 
 F at C. lam = (f_G^x, f_G^y, f_C^x, f_C^y): the horizontal contact force at G and the force the
 robot applies at C. (3) is solved by its block structure: A's x_D, y_D columns are the identity
 in both row pairs, so the difference of the C and G rows acts on the angles only, which gives the
-one-dimensional null space in closed form and leaves a scalar equation along it. `solve_dense`
-is the plain numpy solve of (3), used to check it.
+one-dimensional null space in closed form and leaves a scalar equation along it. The object is
+a point mass at CM, so the compiled path uses M = m J^T J and h = m J^T (Jdot q_dot) + grad V
+(J = J_CM, `pm_angle` / `pm_rate` of `_generated`): n^T M n = m |J n|^2 and so on. It works on
+scalars and tuples, no arrays, and shares the sines and cosines of the angles and the
+angle-only terms between the projection at the end of a step and the first stage of the next.
+`dyn_terms` (the general M, h from T) and `solve_dense`, the plain numpy solve of (3), check it.
 """
 
 from __future__ import annotations
+
+import math
 
 import numba as nb
 import numpy as np
@@ -27,116 +33,244 @@ constraint_terms = _jit(gen.constraint_terms)
 points = _jit(gen.points)
 jacobians = _jit(gen.jacobians)
 energy_terms = _jit(gen.energy)
+pm_angle = _jit(gen.pm_angle)
+pm_rate = _jit(gen.pm_rate)
+
+
+# The compiled path works on scalars and tuples (no scratch arrays, so values stay in registers)
+# and uses the point-mass form M = m J^T J, h = m J^T a0 + grad V with J = J_CM and
+# a0 = Jdot_CM qdot. `geo` is the angle-only part: the sines and cosines of psi, theta, phi and
+# `pm_angle` of them, shared between the projection at the end of a step and the first stage
+# of the next one (the projection changes neither angle).
 
 
 @_jit
-def _accel(y, p, ref, fext, c_spin, alpha, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G):
+def _geometry(q2, q3, q4, p):
+    """(trig, pm_angle terms) at the angles q2, q3, q4 = psi, theta, phi."""
+    tr = (math.sin(q2), math.cos(q2), math.sin(q3), math.cos(q3), math.sin(q4), math.cos(q4))
+    at = pm_angle(tr[0], tr[1], tr[2], tr[3], tr[4], tr[5], p[1], p[2], p[3], p[4])
+    return tr, at
+
+
+@_jit
+def _solve(tr, at, x0, x1, v0, v1, v2, v3, v4, p, ref, fext, c_spin, alpha):
+    """(q_ddot, lam) as two tuples from the geometry of the angles, the position of D and
+    q_dot (see the module docstring)."""
     m, R, L, xcm, zcm, g = p[0], p[1], p[2], p[3], p[4], p[5]
-    dyn_terms(y[0], y[1], y[2], y[3], y[4], y[5], y[6], y[7], y[8], y[9],
-              m, R, L, xcm, zcm, g, M, h, A, Adq)
+    j02, j03, j04, j12, j13, j14, j23, j24 = at[0], at[1], at[2], at[3], at[4], at[5], at[6], \
+        at[7]
+    g02, g03, g04, g12, g13, g14 = at[8], at[9], at[10], at[11], at[12], at[13]
+    c02, c03, c04, c12, c13, c14 = at[14], at[15], at[16], at[17], at[18], at[19]
+    rt = pm_rate(tr[0], tr[1], tr[2], tr[3], tr[4], tr[5], v2, v3, v4, R, L, xcm, zcm)
     # right-hand side of A qdd = rhs, with Baumgarte stabilisation of both constraints
-    rhs0 = -Adq[0]
-    rhs1 = -Adq[1]
-    rhs2 = ref[4] - Adq[2]
-    rhs3 = ref[5] - Adq[3]
+    rhs0 = -rt[3]
+    rhs1 = -rt[4]
+    rhs2 = ref[4] - rt[5]
+    rhs3 = ref[5] - rt[6]
     if alpha > 0.0:
-        vg0 = 0.0
-        vg1 = 0.0
-        vc0 = 0.0
-        vc1 = 0.0
-        for j in range(5):
-            vg0 += A[0, j] * y[5 + j]
-            vg1 += A[1, j] * y[5 + j]
-            vc0 += A[2, j] * y[5 + j]
-            vc1 += A[3, j] * y[5 + j]
-        points(y[0], y[1], y[2], y[3], y[4], m, R, L, xcm, zcm, g, D, CM, C, G)
+        vg0 = v0 + g02 * v2 + g03 * v3 + g04 * v4
+        vg1 = v1 + g12 * v2 + g13 * v3 + g14 * v4
+        vc0 = v0 + c02 * v2 + c03 * v3 + c04 * v4
+        vc1 = v1 + c12 * v2 + c13 * v3 + c14 * v4
         rhs0 -= 2.0 * alpha * vg0
         rhs1 -= 2.0 * alpha * vg1
-        rhs2 -= 2.0 * alpha * (vc0 - ref[2]) + alpha * alpha * (C[0] - ref[0])
-        rhs3 -= 2.0 * alpha * (vc1 - ref[3]) + alpha * alpha * (C[1] - ref[1])
-    # Da = A_C,angles - A_G,angles (2x3)
-    d00 = A[2, 2] - A[0, 2]
-    d01 = A[2, 3] - A[0, 3]
-    d02 = A[2, 4] - A[0, 4]
-    d10 = A[3, 2] - A[1, 2]
-    d11 = A[3, 3] - A[1, 3]
-    d12 = A[3, 4] - A[1, 4]
-    g00 = d00 * d00 + d01 * d01 + d02 * d02
-    g01 = d00 * d10 + d01 * d11 + d02 * d12
-    g11 = d10 * d10 + d11 * d11 + d12 * d12
-    det = g00 * g11 - g01 * g01
-    i00 = g11 / det
-    i01 = -g01 / det
-    i11 = g00 / det
+        rhs2 -= 2.0 * alpha * (vc0 - ref[2]) + alpha * alpha * (x0 + at[20] - ref[0])
+        rhs3 -= 2.0 * alpha * (vc1 - ref[3]) + alpha * alpha * (x1 + at[21] - ref[1])
+    # Da = A_C,angles - A_G,angles (2x3) and the inverse of its Gram matrix
+    d00 = c02 - g02
+    d01 = c03 - g03
+    d02 = c04 - g04
+    d10 = c12 - g12
+    d11 = c13 - g13
+    d12 = c14 - g14
+    k00 = d00 * d00 + d01 * d01 + d02 * d02
+    k01 = d00 * d10 + d01 * d11 + d02 * d12
+    k11 = d10 * d10 + d11 * d11 + d12 * d12
+    det = k00 * k11 - k01 * k01
+    i00 = k11 / det
+    i01 = -k01 / det
+    i11 = k00 / det
     e0 = rhs2 - rhs0
     e1 = rhs3 - rhs1
     w0 = i00 * e0 + i01 * e1
     w1 = i01 * e0 + i11 * e1
     # particular solution qdd_p
-    qdd[2] = d00 * w0 + d10 * w1
-    qdd[3] = d01 * w0 + d11 * w1
-    qdd[4] = d02 * w0 + d12 * w1
-    qdd[0] = rhs0 - (A[0, 2] * qdd[2] + A[0, 3] * qdd[3] + A[0, 4] * qdd[4])
-    qdd[1] = rhs1 - (A[1, 2] * qdd[2] + A[1, 3] * qdd[3] + A[1, 4] * qdd[4])
+    p2 = d00 * w0 + d10 * w1
+    p3 = d01 * w0 + d11 * w1
+    p4 = d02 * w0 + d12 * w1
+    p0 = rhs0 - (g02 * p2 + g03 * p3 + g04 * p4)
+    p1 = rhs1 - (g12 * p2 + g13 * p3 + g14 * p4)
     # null direction n of A
     n2 = d01 * d12 - d02 * d11
     n3 = d02 * d10 - d00 * d12
     n4 = d00 * d11 - d01 * d10
-    n0 = -(A[0, 2] * n2 + A[0, 3] * n3 + A[0, 4] * n4)
-    n1 = -(A[1, 2] * n2 + A[1, 3] * n3 + A[1, 4] * n4)
-    # generalised forces zeta: spin damping and a force at C
-    f0 = -h[0]
-    f1 = -h[1]
-    f2 = -h[2]
-    f3 = -h[3]
-    f4 = -h[4] - c_spin * y[9]
-    if fext[0] != 0.0 or fext[1] != 0.0 or fext[2] != 0.0:
-        jacobians(y[0], y[1], y[2], y[3], y[4], m, R, L, xcm, zcm, g, JCM, JC, JG)
-        f0 += JC[0, 0] * fext[0] + JC[1, 0] * fext[1] + JC[2, 0] * fext[2]
-        f1 += JC[0, 1] * fext[0] + JC[1, 1] * fext[1] + JC[2, 1] * fext[2]
-        f2 += JC[0, 2] * fext[0] + JC[1, 2] * fext[1] + JC[2, 2] * fext[2]
-        f3 += JC[0, 3] * fext[0] + JC[1, 3] * fext[1] + JC[2, 3] * fext[2]
-        f4 += JC[0, 4] * fext[0] + JC[1, 4] * fext[1] + JC[2, 4] * fext[2]
-    # along n: n^T (M (qdd_p + s n) - f) = 0
-    num = n0 * f0 + n1 * f1 + n2 * f2 + n3 * f3 + n4 * f4
-    den = 0.0
-    for i in range(5):
-        ni = n0 if i == 0 else n1 if i == 1 else n2 if i == 2 else n3 if i == 3 else n4
-        mq = 0.0
-        mn = 0.0
-        for j in range(5):
-            nj = n0 if j == 0 else n1 if j == 1 else n2 if j == 2 else n3 if j == 3 else n4
-            mq += M[i, j] * qdd[j]
-            mn += M[i, j] * nj
-        num -= ni * mq
-        den += ni * mn
-    s = num / den
-    qdd[0] += s * n0
-    qdd[1] += s * n1
-    qdd[2] += s * n2
-    qdd[3] += s * n3
-    qdd[4] += s * n4
-    # multipliers from A^T lam = M qdd - f
-    r0 = -f0
-    r1 = -f1
-    r2 = -f2
-    r3 = -f3
-    r4 = -f4
-    for j in range(5):
-        r0 += M[0, j] * qdd[j]
-        r1 += M[1, j] * qdd[j]
-        r2 += M[2, j] * qdd[j]
-        r3 += M[3, j] * qdd[j]
-        r4 += M[4, j] * qdd[j]
-    t2 = r2 - (A[2, 2] * r0 + A[3, 2] * r1)
-    t3 = r3 - (A[2, 3] * r0 + A[3, 3] * r1)
-    t4 = r4 - (A[2, 4] * r0 + A[3, 4] * r1)
+    n0 = -(g02 * n2 + g03 * n3 + g04 * n4)
+    n1 = -(g12 * n2 + g13 * n3 + g14 * n4)
+    # generalised forces f = zeta - grad V: gravity, spin damping and a force at C
+    mg = m * g
+    f0 = fext[0]
+    f1 = fext[1]
+    f2 = c02 * fext[0] + c12 * fext[1]
+    f3 = c03 * fext[0] + c13 * fext[1] + at[22] * fext[2] - mg * j23
+    f4 = c04 * fext[0] + c14 * fext[1] + at[23] * fext[2] - mg * j24 - c_spin * v4
+    # CM accelerations: J n, and J qdd_p + a0
+    jn0 = n0 + j02 * n2 + j03 * n3 + j04 * n4
+    jn1 = n1 + j12 * n2 + j13 * n3 + j14 * n4
+    jn2 = j23 * n3 + j24 * n4
+    b0 = p0 + j02 * p2 + j03 * p3 + j04 * p4 + rt[0]
+    b1 = p1 + j12 * p2 + j13 * p3 + j14 * p4 + rt[1]
+    b2 = j23 * p3 + j24 * p4 + rt[2]
+    # along n: n^T (m J^T (J (qdd_p + s n) + a0) - f) = 0
+    num = n0 * f0 + n1 * f1 + n2 * f2 + n3 * f3 + n4 * f4 - m * (jn0 * b0 + jn1 * b1 + jn2 * b2)
+    s = num / (m * (jn0 * jn0 + jn1 * jn1 + jn2 * jn2))
+    qdd = (p0 + s * n0, p1 + s * n1, p2 + s * n2, p3 + s * n3, p4 + s * n4)
+    # multipliers from A^T lam = r = M qdd + h - zeta = m J^T a - f, a = CM acceleration
+    a0 = m * (b0 + s * jn0)
+    a1 = m * (b1 + s * jn1)
+    a2 = m * (b2 + s * jn2)
+    r0 = a0 - f0
+    r1 = a1 - f1
+    r2 = j02 * a0 + j12 * a1 - f2
+    r3 = j03 * a0 + j13 * a1 + j23 * a2 - f3
+    r4 = j04 * a0 + j14 * a1 + j24 * a2 - f4
+    t2 = r2 - (c02 * r0 + c12 * r1)
+    t3 = r3 - (c03 * r0 + c13 * r1)
+    t4 = r4 - (c04 * r0 + c14 * r1)
     u0 = d00 * t2 + d01 * t3 + d02 * t4
     u1 = d10 * t2 + d11 * t3 + d12 * t4
-    lam[0] = -(i00 * u0 + i01 * u1)
-    lam[1] = -(i01 * u0 + i11 * u1)
-    lam[2] = r0 - lam[0]
-    lam[3] = r1 - lam[1]
+    l0 = -(i00 * u0 + i01 * u1)
+    l1 = -(i01 * u0 + i11 * u1)
+    return qdd, (l0, l1, r0 - l0, r1 - l1)
+
+
+@_jit
+def _project_t(y, at, ref):
+    """y (10-tuple) put back on the constraints exactly: x_D, y_D so that C is at the reference
+    (they enter C with unit coefficients), and the least-norm correction of q_dot onto the
+    velocity rows, solved with the rows (G, C - G), whose Gram matrix is better conditioned."""
+    # one refinement so that C as `c_position` evaluates it, x_D + (C - D), lands on the
+    # reference bit for bit where the floating-point grid allows (a run restarted from y with C
+    # held where it is then holds the same reference)
+    x0 = ref[0] - at[20]
+    x0 += ref[0] - (x0 + at[20])
+    x1 = ref[1] - at[21]
+    x1 += ref[1] - (x1 + at[21])
+    v0, v1, v2, v3, v4 = y[5], y[6], y[7], y[8], y[9]
+    g02, g03, g04, g12, g13, g14 = at[8], at[9], at[10], at[11], at[12], at[13]
+    d00 = at[14] - g02
+    d01 = at[15] - g03
+    d02 = at[16] - g04
+    d10 = at[17] - g12
+    d11 = at[18] - g13
+    d12 = at[19] - g14
+    # residuals of the rows G and C - G
+    e0 = v0 + g02 * v2 + g03 * v3 + g04 * v4
+    e1 = v1 + g12 * v2 + g13 * v3 + g14 * v4
+    e2 = d00 * v2 + d01 * v3 + d02 * v4 - ref[2]
+    e3 = d10 * v2 + d11 * v3 + d12 * v4 - ref[3]
+    # Gram matrix S of these rows (symmetric positive definite), solved by LDL^T
+    s00 = 1.0 + g02 * g02 + g03 * g03 + g04 * g04
+    s10 = g12 * g02 + g13 * g03 + g14 * g04
+    s11 = 1.0 + g12 * g12 + g13 * g13 + g14 * g14
+    s20 = d00 * g02 + d01 * g03 + d02 * g04
+    s21 = d00 * g12 + d01 * g13 + d02 * g14
+    s22 = d00 * d00 + d01 * d01 + d02 * d02
+    s30 = d10 * g02 + d11 * g03 + d12 * g04
+    s31 = d10 * g12 + d11 * g13 + d12 * g14
+    s32 = d10 * d00 + d11 * d01 + d12 * d02
+    s33 = d10 * d10 + d11 * d11 + d12 * d12
+    l10 = s10 / s00
+    l20 = s20 / s00
+    l30 = s30 / s00
+    dd1 = s11 - l10 * s10
+    u21 = s21 - l20 * s10
+    u31 = s31 - l30 * s10
+    l21 = u21 / dd1
+    l31 = u31 / dd1
+    dd2 = s22 - l20 * s20 - l21 * u21
+    u32 = s32 - l30 * s20 - l31 * u21
+    l32 = u32 / dd2
+    dd3 = s33 - l30 * s30 - l31 * u31 - l32 * u32
+    z1 = e1 - l10 * e0
+    z2 = e2 - l20 * e0 - l21 * z1
+    z3 = e3 - l30 * e0 - l31 * z1 - l32 * z2
+    w3 = z3 / dd3
+    w2 = z2 / dd2 - l32 * w3
+    w1 = z1 / dd1 - l21 * w2 - l31 * w3
+    w0 = e0 / s00 - l10 * w1 - l20 * w2 - l30 * w3
+    return (x0, x1, y[2], y[3], y[4],
+            v0 - w0,
+            v1 - w1,
+            v2 - (g02 * w0 + g12 * w1 + d00 * w2 + d10 * w3),
+            v3 - (g03 * w0 + g13 * w1 + d01 * w2 + d11 * w3),
+            v4 - (g04 * w0 + g14 * w1 + d02 * w2 + d12 * w3))
+
+
+@_jit
+def _deriv(y, tr, at, p, ref, fext, c_spin, alpha):
+    """(dy/dt, lam) for the 10-tuple y whose angles have the geometry (tr, at)."""
+    qdd, lam = _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], p, ref, fext, c_spin,
+                      alpha)
+    return (y[5], y[6], y[7], y[8], y[9], qdd[0], qdd[1], qdd[2], qdd[3], qdd[4]), lam
+
+
+@_jit
+def _axpy(y, k, h):
+    """y + h k for 10-tuples."""
+    return (y[0] + h * k[0], y[1] + h * k[1], y[2] + h * k[2], y[3] + h * k[3], y[4] + h * k[4],
+            y[5] + h * k[5], y[6] + h * k[6], y[7] + h * k[7], y[8] + h * k[8], y[9] + h * k[9])
+
+
+@_jit
+def _step(y, tr, at, p, r0, rh, r1, fext, c_spin, dt):
+    """One RK4 step with projection from the 10-tuple y (geometry tr, at): the new state, the
+    multipliers at the start and the geometry of the new state."""
+    k1, lam = _deriv(y, tr, at, p, r0, fext, c_spin, 0.0)
+    yt = _axpy(y, k1, 0.5 * dt)
+    tr, at = _geometry(yt[2], yt[3], yt[4], p)
+    k2, _ = _deriv(yt, tr, at, p, rh, fext, c_spin, 0.0)
+    yt = _axpy(y, k2, 0.5 * dt)
+    tr, at = _geometry(yt[2], yt[3], yt[4], p)
+    k3, _ = _deriv(yt, tr, at, p, rh, fext, c_spin, 0.0)
+    yt = _axpy(y, k3, dt)
+    tr, at = _geometry(yt[2], yt[3], yt[4], p)
+    k4, _ = _deriv(yt, tr, at, p, r1, fext, c_spin, 0.0)
+    h = dt / 6.0
+    yn = (y[0] + h * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+          y[1] + h * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+          y[2] + h * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+          y[3] + h * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+          y[4] + h * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+          y[5] + h * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]),
+          y[6] + h * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]),
+          y[7] + h * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]),
+          y[8] + h * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]),
+          y[9] + h * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9]))
+    tr, at = _geometry(yn[2], yn[3], yn[4], p)
+    return _project_t(yn, at, r1), lam, tr, at
+
+
+@_jit
+def _load(y):
+    return (y[0], y[1], y[2], y[3], y[4], y[5], y[6], y[7], y[8], y[9])
+
+
+@_jit
+def _store(y, t):
+    for i in range(10):
+        y[i] = t[i]
+
+
+@_jit
+def _accel(y, p, ref, fext, c_spin, alpha, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G):
+    """`accelerations` into qdd and lam (the other scratch arrays are left untouched; the
+    signature is kept for the callers that pass `_scratch()`)."""
+    tr, at = _geometry(y[2], y[3], y[4], p)
+    a, b = _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], p, ref, fext, c_spin, alpha)
+    for i in range(5):
+        qdd[i] = a[i]
+    for i in range(4):
+        lam[i] = b[i]
 
 
 @_jit
@@ -149,97 +283,23 @@ def _scratch():
 @_jit
 def accelerations(y, p, ref, fext, c_spin, alpha):
     """(q_ddot, lam) at state y for the C reference `ref` (see module docstring)."""
-    qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G = _scratch()
-    _accel(y, p, ref, fext, c_spin, alpha, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G)
+    tr, at = _geometry(y[2], y[3], y[4], p)
+    a, b = _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], p, ref, fext, c_spin, alpha)
+    qdd = np.empty(5)
+    lam = np.empty(4)
+    for i in range(5):
+        qdd[i] = a[i]
+    for i in range(4):
+        lam[i] = b[i]
     return qdd, lam
 
 
 @_jit
-def _solve4(S, b):
-    """Solve the 4x4 system S x = b in place (partial pivoting); returns x."""
-    n = 4
-    for k in range(n):
-        piv = k
-        big = abs(S[k, k])
-        for i in range(k + 1, n):
-            if abs(S[i, k]) > big:
-                big = abs(S[i, k])
-                piv = i
-        if piv != k:
-            for j in range(n):
-                S[k, j], S[piv, j] = S[piv, j], S[k, j]
-            b[k], b[piv] = b[piv], b[k]
-        for i in range(k + 1, n):
-            f = S[i, k] / S[k, k]
-            for j in range(k, n):
-                S[i, j] -= f * S[k, j]
-            b[i] -= f * b[k]
-    for k in range(n - 1, -1, -1):
-        acc = b[k]
-        for j in range(k + 1, n):
-            acc -= S[k, j] * b[j]
-        b[k] = acc / S[k, k]
-    return b
-
-
-@_jit
-def project(y, p, ref, A, Adq, D, CM, C, G, S, e):
-    """Put y back on the constraints exactly: C's horizontal position (x_D, y_D enter linearly
-    with unit coefficients) and the velocity rows (least-norm correction of q_dot)."""
-    m, R, L, xcm, zcm, g = p[0], p[1], p[2], p[3], p[4], p[5]
-    points(y[0], y[1], y[2], y[3], y[4], m, R, L, xcm, zcm, g, D, CM, C, G)
-    y[0] += ref[0] - C[0]
-    y[1] += ref[1] - C[1]
-    constraint_terms(y[0], y[1], y[2], y[3], y[4], y[5], y[6], y[7], y[8], y[9],
-                     m, R, L, xcm, zcm, g, A, Adq)
-    for i in range(4):
-        acc = 0.0
-        for j in range(5):
-            acc += A[i, j] * y[5 + j]
-        e[i] = acc
-        for k in range(4):
-            sik = 0.0
-            for j in range(5):
-                sik += A[i, j] * A[k, j]
-            S[i, k] = sik
-    e[2] -= ref[2]
-    e[3] -= ref[3]
-    x = _solve4(S, e)
-    for j in range(5):
-        corr = 0.0
-        for i in range(4):
-            corr += A[i, j] * x[i]
-        y[5 + j] -= corr
-
-
-@_jit
-def _rk4_step(y, p, r0, rh, r1, fext, c_spin, alpha, dt, k1, k2, k3, k4, yt, qdd, lam, M, h, A,
-              Adq, JCM, JC, JG, D, CM, C, G, S, e):
-    _accel(y, p, r0, fext, c_spin, alpha, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G)
-    for i in range(5):
-        k1[i] = y[5 + i]
-        k1[5 + i] = qdd[i]
-        yt[i] = y[i] + 0.5 * dt * k1[i]
-        yt[5 + i] = y[5 + i] + 0.5 * dt * k1[5 + i]
-    _accel(yt, p, rh, fext, c_spin, alpha, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G)
-    for i in range(5):
-        k2[i] = yt[5 + i]
-        k2[5 + i] = qdd[i]
-    for i in range(10):
-        yt[i] = y[i] + 0.5 * dt * k2[i]
-    _accel(yt, p, rh, fext, c_spin, alpha, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G)
-    for i in range(5):
-        k3[i] = yt[5 + i]
-        k3[5 + i] = qdd[i]
-    for i in range(10):
-        yt[i] = y[i] + dt * k3[i]
-    _accel(yt, p, r1, fext, c_spin, alpha, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G)
-    for i in range(5):
-        k4[i] = yt[5 + i]
-        k4[5 + i] = qdd[i]
-    for i in range(10):
-        y[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    project(y, p, r1, A, Adq, D, CM, C, G, S, e)
+def project(y, p, ref):
+    """Put y (10-array) back on the constraints exactly, in place: C's horizontal position and
+    the velocity rows (least-norm correction of q_dot)."""
+    tr, at = _geometry(y[2], y[3], y[4], p)
+    _store(y, _project_t(_load(y), at, ref))
 
 
 @_jit
@@ -249,25 +309,20 @@ def rk4_run(y, p, refs, fext, c_spin, dt, traj, lam_out):
     refs[k] holds the C reference at t_k, t_k + dt/2 and t_k + dt (shape (n, 3, 6)); traj[k]
     receives y after step k and lam_out[k] the multipliers at its start (pass arrays of length 0
     to skip recording)."""
-    k1 = np.empty(10)
-    k2 = np.empty(10)
-    k3 = np.empty(10)
-    k4 = np.empty(10)
-    yt = np.empty(10)
-    qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G = _scratch()
-    S = np.empty((4, 4))
-    e = np.empty(4)
     rec = traj.shape[0] > 0
     reclam = lam_out.shape[0] > 0
+    yt = _load(y)
+    tr, at = _geometry(yt[2], yt[3], yt[4], p)
     for k in range(refs.shape[0]):
-        _rk4_step(y, p, refs[k, 0], refs[k, 1], refs[k, 2], fext, c_spin, 0.0, dt, k1, k2, k3,
-                  k4, yt, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G, S, e)
+        yt, lam, tr, at = _step(yt, tr, at, p, refs[k, 0], refs[k, 1], refs[k, 2], fext, c_spin,
+                                dt)
         if reclam:
             for i in range(4):
                 lam_out[k, i] = lam[i]
         if rec:
             for i in range(10):
-                traj[k, i] = y[i]
+                traj[k, i] = yt[i]
+    _store(y, yt)
 
 
 @nb.njit(cache=True, parallel=True, nogil=True)
@@ -275,19 +330,15 @@ def rk4_batch(Y, P, refs, c_spin, dt, n_steps):
     """N objects stepped together (prange over objects), each with C held at refs[i]."""
     fext = np.zeros(3)
     for i in nb.prange(Y.shape[0]):
-        k1 = np.empty(10)
-        k2 = np.empty(10)
-        k3 = np.empty(10)
-        k4 = np.empty(10)
-        yt = np.empty(10)
-        qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G = _scratch()
-        S = np.empty((4, 4))
-        e = np.empty(4)
         y = Y[i]
+        p = P[i]
         r = refs[i]
+        cs = c_spin[i]
+        yt = _load(y)
+        tr, at = _geometry(yt[2], yt[3], yt[4], p)
         for _ in range(n_steps):
-            _rk4_step(y, P[i], r, r, r, fext, c_spin[i], 0.0, dt, k1, k2, k3, k4, yt, qdd, lam,
-                      M, h, A, Adq, JCM, JC, JG, D, CM, C, G, S, e)
+            yt, lam, tr, at = _step(yt, tr, at, p, r, r, r, fext, cs, dt)
+        _store(y, yt)
 
 
 @_jit
@@ -330,9 +381,19 @@ def energy(y: np.ndarray, p: tuple) -> tuple[float, float]:
     return float(out[0]), float(out[1])
 
 
+@_jit
+def _c_horizontal(q0, q1, q2, q3, q4, p):
+    """C's horizontal position x_D + (C - D) as the projection evaluates it."""
+    tr, at = _geometry(q2, q3, q4, p)
+    return q0 + at[20], q1 + at[21]
+
+
 def c_position(q: np.ndarray, p: tuple) -> np.ndarray:
-    """Position of C in the world frame."""
+    """Position of C in the world frame (horizontally bit for bit what the projection of
+    `rk4_run` puts on the reference)."""
     D, CM, C, G = (np.empty(3) for _ in range(4))
-    points(*[float(v) for v in q[:5]], *p, D, CM, C, G)
+    qf = [float(v) for v in q[:5]]
+    points(*qf, *p, D, CM, C, G)
+    C[0], C[1] = _c_horizontal(*qf, np.asarray(p, dtype=np.float64))
     return C
 

@@ -4,7 +4,11 @@ Everything the integrators evaluate is derived here from the geometry alone: the
 (eq. 11), the positions of D, CM, C and G, then T (eq. 13), V (eq. 15), the Pfaffian constraint
 matrix A (eq. 18: the material velocity of G and the horizontal velocity of C), and from the
 Lagrangian the mass matrix M, the remaining terms h and the constraint drift Adot*qdot.
-`python -m dynamics.symbolic` rewrites `dynamics/_generated.py`; a test checks it is current.
+The object is a point mass at CM, so the integrators use the specialised form M = m J^T J,
+h = m J^T (Jdot qdot) + grad V (J = J_CM, grad V = m g J[2, :]): `pm_angle` and `pm_rate`
+evaluate J, A, C - D and the drift terms from the sines and cosines of the angles, which the
+caller computes once and shares. `python -m dynamics.symbolic` rewrites
+`dynamics/_generated.py`; a test checks it is current.
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ class Model:
     M: sp.Matrix
     h: sp.Matrix
     Adq: sp.Matrix
+    a0_CM: sp.Matrix   # Jdot_CM qdot: the acceleration of CM at q_ddot = 0
 
 
 def symbols() -> Symbols:
@@ -103,7 +108,43 @@ def derive() -> Model:
     Adq = sp.zeros(4, 1)
     for k in range(5):
         Adq += sp.diff(A, s.q[k]) * s.qd[k] * qdv
-    return Model(s, xb, yb, zb, r_D, r_CM, r_C, r_G, J_CM, J_C, J_G, T, V, A, M, h, Adq)
+    a0_CM = (J_CM * qdv).jacobian(qv) * qdv
+    return Model(s, xb, yb, zb, r_D, r_CM, r_C, r_G, J_CM, J_C, J_G, T, V, A, M, h, Adq, a0_CM)
+
+
+TRIG = sp.symbols("s_psi c_psi s_theta c_theta s_phi c_phi", real=True)
+
+
+def _trig_free(md: Model, e: sp.Expr) -> sp.Expr:
+    """e with sin/cos of psi, theta, phi replaced by the symbols TRIG."""
+    _, _, psi, th, ph = md.sym.q
+    rep = {sp.sin(psi): TRIG[0], sp.cos(psi): TRIG[1], sp.sin(th): TRIG[2],
+           sp.cos(th): TRIG[3], sp.sin(ph): TRIG[4], sp.cos(ph): TRIG[5]}
+    out = e.xreplace(rep)
+    if out.has(psi, th, ph):
+        raise ValueError(f"angle left after replacing sin/cos: {out}")
+    return out
+
+
+def point_mass_terms(md: Model) -> tuple[list[sp.Expr], list[sp.Expr]]:
+    """The outputs of `pm_angle` and `pm_rate`, after checking the structure the compiled
+    solve relies on: J_CM and A have unit x_D, y_D columns, the angle columns do not involve
+    psi's row of z, J_C's horizontal rows are A's C rows, V = m g z_CM."""
+    s = md.sym
+    J, JC, A = md.J_CM, md.J_C, md.A
+    unit = sp.Matrix([[1, 0], [0, 1]])
+    if (J[0:2, 0:2] != unit or J[2, 0:3] != sp.zeros(1, 3) or JC[2, 0:3] != sp.zeros(1, 3)
+            or A[0:2, 0:2] != unit or A[2:4, 0:2] != unit):
+        raise ValueError("J_CM, J_C or A lost the structure the compiled solve assumes")
+    if (JC[0:2, :] - A[2:4, :]).applyfunc(sp.simplify) != sp.zeros(2, 5):
+        raise ValueError("J_C's horizontal rows differ from A's C rows")
+    if sp.simplify(md.V - s.m * s.g * md.r_CM[2]) != 0:
+        raise ValueError("V is not m g z_CM")
+    angle = [J[0, 2], J[0, 3], J[0, 4], J[1, 2], J[1, 3], J[1, 4], J[2, 3], J[2, 4]]
+    angle += [A[i, j] for i in range(4) for j in range(2, 5)]
+    angle += [md.r_C[0] - md.r_D[0], md.r_C[1] - md.r_D[1], JC[2, 3], JC[2, 4]]
+    rate = [*md.a0_CM, *md.Adq]
+    return [_trig_free(md, e) for e in angle], [_trig_free(md, e) for e in rate]
 
 
 def _emit(name: str, args: list[str], outputs: list[tuple[str, sp.Matrix | sp.Expr]]) -> str:
@@ -131,6 +172,21 @@ def _emit(name: str, args: list[str], outputs: list[tuple[str, sp.Matrix | sp.Ex
     return "\n".join(lines) + "\n"
 
 
+def _emit_tuple(name: str, args: list[str], outputs: list[sp.Expr]) -> str:
+    """Straight-line Python returning the outputs as one tuple (no arrays: the compiled caller
+    keeps them in registers), common subexpressions shared."""
+    repl, reduced = sp.cse(outputs, symbols=sp.numbered_symbols("x"), optimizations="basic")
+    printer = PythonCodePrinter({"fully_qualified_modules": False, "standard": "python3"})
+    lines = [f"def {name}({', '.join(args)}):"]
+    for sym, e in repl:
+        lines.append(f"    {sym} = {printer.doprint(e)}")
+    lines.append("    return (")
+    for e in reduced:
+        lines.append(f"        {printer.doprint(e)},")
+    lines.append("    )")
+    return "\n".join(lines) + "\n"
+
+
 def generate() -> str:
     """Source text of `_generated.py`."""
     md = derive()
@@ -151,6 +207,20 @@ def generate() -> str:
         _emit("jacobians", [*pos, "JCM", "JC", "JG"],
               [("JCM", md.J_CM), ("JC", md.J_C), ("JG", md.J_G)]),
         _emit("energy", [*scal, "E"], [("E", sp.Matrix([md.T, md.V]))]),
+    ]
+    angle, rate = point_mass_terms(md)
+    trig = [str(v) for v in TRIG]
+    geo = [str(v) for v in (s.R, s.L, s.xcm, s.zcm)]
+    rates = [str(v) for v in s.qd[2:]]
+    for e in angle:
+        if not e.free_symbols <= {*TRIG, s.R, s.L, s.xcm, s.zcm}:
+            raise ValueError(f"pm_angle output depends on more than the angles: {e}")
+    for e in rate:
+        if not e.free_symbols <= {*TRIG, *s.qd[2:], s.R, s.L, s.xcm, s.zcm}:
+            raise ValueError(f"pm_rate output depends on more than angles and rates: {e}")
+    body += [
+        _emit_tuple("pm_angle", [*trig, *geo], angle),
+        _emit_tuple("pm_rate", [*trig, *rates, *geo], rate),
     ]
     return head + "\n\n".join(body)
 
