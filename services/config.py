@@ -65,6 +65,9 @@ class SimParams(_S):
     c_spin: float = -1.0
     loss: float = 0.04
     seed: int = 0
+    sensors: str = "models"  # models: sim/sensors.py (noise, bias, latency); ideal: noise-free
+    imu: dict[str, Any] = msgspec.field(default_factory=dict)    # sim.sensors.ImuSpec fields
+    mocap: dict[str, Any] = msgspec.field(default_factory=dict)  # sim.sensors.MocapSpec fields
     robot_stale_s: float = 0.1
     fall_nutation_deg: float = 80.0
 
@@ -75,6 +78,7 @@ class EstimatorParams(_S):
 
     rate_hz: float = 200.0
     stale_s: float = 0.2
+    config: dict[str, Any] = msgspec.field(default_factory=dict)  # estimator EstimatorConfig
 
 
 class PlannerParams(_S):

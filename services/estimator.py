@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from estimator.types import ImuSample, MocapPose
 from services.base import ServiceBase
 from services.messages import ImuMsg, Keys, MocapMsg, ObjectStateMsg, RobotStateMsg, SimTruthMsg
 
@@ -37,12 +38,21 @@ class EstimatorService(ServiceBase):
         if self.backend == "truth":
             self.bus.subscribe(Keys.SIM_TRUTH, self.enqueue)
             return
-        from estimator import ObjectEstimator  # type: ignore[attr-defined]
+        from estimator.filter import EstimatorConfig, ObjectEstimator
+        from services.layout import team
 
-        self.est = ObjectEstimator(self.dep.load_object(), None)
+        try:
+            cfg = EstimatorConfig(**self.p.config)
+        except TypeError as e:
+            from services.config import ConfigError
+
+            raise ConfigError(f"services.{self.name}.params.config: {e}") from None
+        self.est = ObjectEstimator(self.dep.load_object(), cfg)
+        self.team = team(self.dep)
         self.bus.subscribe("rw/1/sensor/imu/*", self.enqueue)
         self.bus.subscribe("rw/1/sensor/mocap/*", self.enqueue)
-        self.bus.subscribe("rw/1/robot/*/state", self.enqueue)
+        for r in self.team.robots:
+            self.bus.subscribe(f"rw/1/robot/{r.id}/state", self.enqueue)
 
     def handle(self, key: str, msg) -> None:
         self.t_last_in = time.monotonic()
@@ -52,12 +62,21 @@ class EstimatorService(ServiceBase):
                 energy=msg.energy, energy_osc=msg.energy_osc, energy_std=0.0,
                 valid=not msg.fell, source="truth"))
         elif isinstance(msg, ImuMsg):
-            self.est.push_imu(msg)
+            self.est.push_imu(ImuSample(t=msg.t_meas, quat=np.array(msg.quat),
+                                        gyro=np.array(msg.gyro), accel=np.array(msg.accel)))
             self._publish(msg.t_meas)
         elif isinstance(msg, MocapMsg):
-            self.est.push_mocap(msg)
+            self.est.push_mocap(MocapPose(t=msg.t_meas, body=msg.body,
+                                          position=np.array(msg.position),
+                                          quat=np.array(msg.quat)))
         elif isinstance(msg, RobotStateMsg):
             self.robot_pos[msg.robot_id] = np.array(msg.position)
+            ids = [r.id for r in self.team.robots]
+            if all(i in self.robot_pos for i in ids):  # C from where the robots are
+                from planner.allocation import c_from_robots
+
+                c, _ = c_from_robots(self.team, [self.robot_pos[i] for i in ids])
+                self.est.push_control_point(msg.t_meas, np.asarray(c, float))
 
     def _publish(self, t: float) -> None:
         s = self.est.state(t)
@@ -69,3 +88,5 @@ class EstimatorService(ServiceBase):
     def tick(self, now: float) -> None:
         if now - self.t_last_in > self.p.stale_s:
             self.count("stale_ticks")
+        if self.est is not None:
+            self.extra_counters.update({f"est_{k}": int(v) for k, v in self.est.counters.items()})

@@ -68,6 +68,14 @@ class SimService(ServiceBase):
                            c_spin=c_spin, t0=time.monotonic(),
                            fall_nutation=math.radians(self.p.fall_nutation_deg))
         self._resume()
+        self.imu_model = self.mocap_model = None
+        if self.p.sensors == "models":
+            from sim.sensors import ImuModel, ImuSpec, MocapModel, MocapSpec
+
+            t0 = self.world.t
+            self.imu_model = ImuModel(obj, ImuSpec(**self.p.imu), seed=self.p.seed, t0=t0)
+            self.mocap_model = MocapModel(obj, MocapSpec(**self.p.mocap), seed=self.p.seed,
+                                          t0=t0)
         for rid in order:
             self.bus.subscribe(Keys.robot_state(rid), self.enqueue)
 
@@ -126,6 +134,17 @@ class SimService(ServiceBase):
                 t_meas=t, q=_l(tr["q"]), qd=_l(tr["qd"]), G=_l(tr["G"]), D=_l(tr["D"]),
                 C=_l(tr["C"]), energy=tr["energy"], energy_osc=tr["energy_osc"], valid=True,
                 source="sim", lam=_l(tr["lam"]), fell=tr["fell"], c_robots=_l(tr["c_robots"])))
+        if self.imu_model is not None:  # sensor models: their own rates, noise and latency
+            y = w.y
+            for smp in self.imu_model.sample(t, y):
+                self.bus.put(Keys.imu("object"), ImuMsg(
+                    t_meas=float(smp.t), sensor_id="object", quat=_l(smp.quat),
+                    gyro=_l(smp.gyro), accel=_l(smp.accel)))
+            for pose in self.mocap_model.sample(t, y):
+                self.bus.put(Keys.mocap(pose.body), MocapMsg(
+                    t_meas=float(pose.t), body=pose.body, position=_l(pose.position),
+                    quat=_l(pose.quat)))
+            return
         if t >= self.t_next["mocap"]:
             self.t_next["mocap"] = t + 1.0 / self.p.mocap_hz
             q = w.y[:5]
