@@ -1,0 +1,63 @@
+"""`rockwalk ctl` as a user runs it: a real process talking to the planner's queryables over a
+real router, printing the planner's answer; bad input is a one-line error."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from services.bus import query_args, reply_json
+
+
+def _ctl(router: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cli.main", "ctl", *args, "--router", router,
+                           "--json"], capture_output=True, text=True, timeout=60)
+
+
+def test_ctl_commands_reach_the_planner_and_print_its_answer(router, client):
+    planner = client("planner")
+    seen: list = []
+
+    def on_query(q):
+        cmd = str(q.key_expr).rsplit("/", 1)[-1]
+        args = query_args(q)
+        seen.append((cmd, args))
+        if cmd == "start":
+            reply_json(q, {"ok": False, "error": "start needs IDLE, phase is WALK"})
+        else:
+            reply_json(q, {"ok": True, "cmd": cmd, **args})
+
+    planner.queryable("rw/1/ctl/planner/*", on_query)
+    planner.liveliness_token("planner")
+    time.sleep(0.3)
+    r = _ctl(router, "heading", "30")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == {"ok": True, "cmd": "heading", "deg": 30.0}
+    r = _ctl(router, "waypoint", "2,-1.5")
+    assert json.loads(r.stdout) == {"ok": True, "cmd": "waypoint", "x": 2.0, "y": -1.5}
+    r = _ctl(router, "start")  # a refusal is printed and exits 1
+    assert r.returncode == 1 and json.loads(r.stdout)["ok"] is False
+    r = _ctl(router, "alive")
+    assert "planner" in json.loads(r.stdout)["alive"]
+    assert [c for c, _ in seen] == ["heading", "waypoint", "start"]
+
+
+@pytest.mark.parametrize("args, msg", [
+    (("heading", "north"), "heading must be a number"),
+    (("waypoint", "1"), "expected X,Y"),
+    (("heading",), "needs a value"),
+    (("stop", "3"), "takes no value"),
+])
+def test_ctl_bad_input_is_one_line_error(router, args, msg):
+    r = _ctl(router, *args)
+    assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
+
+
+def test_ctl_without_planner_says_so(router):
+    r = subprocess.run([sys.executable, "-m", "cli.main", "ctl", "status", "--router", router,
+                        "--timeout", "0.5"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "is the service running" in r.stderr
