@@ -180,6 +180,7 @@ class Px4Emulator:
         self.statustexts: list[str] = []
         self.acks: list[tuple[int, int]] = []
         self._sender_map = self._senders()
+        self._force_hook: Callable[[float, np.ndarray, np.ndarray], np.ndarray] | None = None
 
     # ---- public API --------------------------------------------------------------------------
     def start(self) -> Px4Emulator:
@@ -208,6 +209,15 @@ class Px4Emulator:
             raise ValueError(f"external force must be a finite 3-vector, got {f_world!r}")
         with self._lock:
             self.model.f_ext = f.copy()
+
+    def set_force_hook(
+        self, hook: Callable[[float, np.ndarray, np.ndarray], np.ndarray] | None
+    ) -> None:
+        """Couple a world in lockstep: `hook(t, position, velocity)` (world frame, t monotonic)
+        is called before every physics step and returns the external force on the vehicle, N.
+        A non-finite or malformed force is dropped (counted) and the previous one kept."""
+        with self._lock:
+            self._force_hook = hook
 
     def set_link(self, up: bool) -> None:
         """Cut (False) or restore (True) the radio link: while cut, nothing is sent or received,
@@ -416,6 +426,17 @@ class Px4Emulator:
                 m.control(tgt, dt)
         else:
             m.idle()
+        if self._force_hook is not None:
+            try:
+                f = np.asarray(self._force_hook(now, m.position.copy(), m.velocity.copy()),
+                               dtype=float)
+                if f.shape == (3,) and np.all(np.isfinite(f)):
+                    m.f_ext = f
+                else:
+                    self.counters["bad_forces"] = self.counters.get("bad_forces", 0) + 1
+            except Exception as e:  # noqa: BLE001 - a broken world must not stop the vehicle
+                self.counters["bad_forces"] = self.counters.get("bad_forces", 0) + 1
+                self._log(f"force hook failed: {e!r}")
         m.step(dt)
 
         # landing detection and auto-disarm
@@ -464,11 +485,14 @@ class Px4Emulator:
             climb = float(self.params["MPC_TKO_SPEED"])
             if math.isnan(self._takeoff_ramp):
                 self._takeoff_ramp = float(m.position[2])
-            self._takeoff_ramp = min(alt, self._takeoff_ramp + climb * self.dt)
-            ramping = self._takeoff_ramp < alt
+            # the ramp slows down before the top (1 m/s^2), as PX4's takeoff trajectory does
+            v_ramp = min(climb, math.sqrt(2.0 * max(alt - self._takeoff_ramp, 0.0)))
+            self._takeoff_ramp = min(alt, self._takeoff_ramp + v_ramp * self.dt)
+            ramping = self._takeoff_ramp < alt - 1e-3
+            climb = v_ramp
             if not ramping and abs(m.position[2] - alt) < 0.1 and abs(m.velocity[2]) < 0.3:
-                self._hold_target = np.array([ht[0], ht[1], alt])
                 self._set_mode("AUTO.LOITER", "takeoff done")
+                self._hold_target = np.array([ht[0], ht[1], alt])
                 return PositionTarget(self._hold_target.copy())
             return PositionTarget(np.array([ht[0], ht[1], self._takeoff_ramp]),
                                   np.array([0.0, 0.0, climb if ramping else 0.0]))

@@ -186,3 +186,45 @@ def test_offboard_entry_rule_and_loss_failsafe(make_emulator, raw_client) -> Non
     c.wait("HEARTBEAT", lambda m: not m.base_mode & R.MAV_MODE_FLAG_SAFETY_ARMED, 4.0,
            since=t_stop + 1.0)
     assert emu.snapshot()["position"][2] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_world_force_hook_loads_the_vehicle(make_emulator, raw_client) -> None:
+    """A world coupled in lockstep: a body hanging on a cable pulls the hovering vehicle down;
+    PX4's integrator holds the altitude and the thrust rises by force / F_max."""
+    emu = make_emulator(px4_params={"MIS_TAKEOFF_ALT": 1.5})
+    c = raw_client(emu.client[1])
+    c.wait("HEARTBEAT")
+    R = mavlink
+    assert c.command(R.MAV_CMD_COMPONENT_ARM_DISARM, 1) == R.MAV_RESULT_ACCEPTED
+    assert c.command(R.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7) == R.MAV_RESULT_ACCEPTED
+    c.wait("HEARTBEAT", lambda m: m.custom_mode == custom("AUTO.LOITER"), 10.0,
+           since=time.monotonic() + 0.5)
+    anchor, length, load = np.zeros(3), 1.2, 0.45  # 0.45 kg hanging on a 1.2 m cable
+    calls = []
+
+    def cable(t: float, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        calls.append(t)
+        d = p - anchor
+        if np.linalg.norm(d) < length:
+            return np.zeros(3)  # slack: the body rests on the ground
+        return np.array([0.0, 0.0, -load * 9.80665])  # taut and lifted: its weight
+
+    emu.set_force_hook(cable)
+    dip = []
+    for _ in range(120):  # PX4's velocity integrator (MPC_Z_VEL_I_ACC 2) takes seconds
+        time.sleep(0.1)
+        dip.append(emu.snapshot()["position"][2])
+    s = emu.snapshot()
+    assert 1.0 < min(dip) < 1.45  # the load pulled it down first
+    assert s["position"][2] == pytest.approx(1.5, abs=0.04)  # then the integrator took it
+    m = emu.model.p
+    expected = 100 * (m.mass + load) * 9.80665 / m.max_thrust_n
+    assert s["thrust_pct"] == pytest.approx(expected, abs=0.5) and 25 < expected < 27
+    out = c.wait("ACTUATOR_OUTPUT_STATUS", since=time.monotonic())
+    assert 100 * np.mean(out.actuator[:4]) == pytest.approx(expected, abs=0.7)
+    assert 200 < len(calls) / 12.0 < 300  # called at the physics rate (250 Hz)
+    # a broken world is ignored and counted, the vehicle keeps flying
+    emu.set_force_hook(lambda t, p, v: np.array([math.nan, 0.0, 0.0]))
+    time.sleep(0.3)
+    assert emu.counters["bad_forces"] > 10
+    assert emu.snapshot()["position"][2] == pytest.approx(1.5, abs=0.05)

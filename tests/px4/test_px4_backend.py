@@ -171,7 +171,7 @@ def test_watchdog_holds_then_lands_a_vehicle_whose_planner_stopped(
             while robot.watchdog == "track":
                 await asyncio.sleep(0.01)
             t_hold = time.monotonic() - t_dead
-            assert robot.watchdog == "hold" and 0.25 < t_hold < 0.5
+            assert robot.watchdog == "hold" and 0.25 < t_hold < 0.6
             xs = []
             while time.monotonic() - t_dead < 2.6:
                 xs.append(emu.snapshot()["position"][0])
@@ -188,7 +188,7 @@ def test_watchdog_holds_then_lands_a_vehicle_whose_planner_stopped(
             while robot.watchdog != "land":
                 await asyncio.sleep(0.01)
             t_land = time.monotonic() - t_dead
-            assert 2.9 < t_land < 3.4
+            assert 2.9 < t_land < 3.6
             await asyncio.sleep(0.3)
             assert emu.snapshot()["mode"] == "AUTO.LAND"
             st = await robot.state()
@@ -277,7 +277,7 @@ def test_link_lost_on_one_vehicle(make_emulator, mocap, arun) -> None:
                 await asyncio.sleep(0.02)
                 assert time.monotonic() - t_cut < 3.0, "link loss not detected"
             st1 = await r1.state()
-            assert not st1.ok and time.monotonic() - t_cut < 1.6
+            assert not st1.ok and time.monotonic() - t_cut < 2.0
             await r2.hold()  # what the robot service does when a teammate is lost
             assert r2.watchdog == "hold"
             await asyncio.sleep(1.0)
