@@ -73,6 +73,14 @@ class AffineRLS:
         self.P = (self.P - np.outer(k, Px)) / self.lam
         self.n += 1
 
+    def restart(self, kappa0: float, loss0: float) -> None:
+        """New prior (the tilt direction changed): identification and integral start over."""
+        self.kappa0 = kappa0
+        self.rls = AffineRLS(kappa0, -abs(loss0), u_typical=max(abs(loss0) / kappa0, 1e-3))
+        self.sum_e = 0.0
+        self.prev_e = None
+        self.prev = None
+
     @property
     def kappa(self) -> float:
         return float(self.theta[0])
@@ -114,6 +122,14 @@ class EnergyController:
         self.prev: tuple[float, float] | None = None  # (E, u) of the last tilt
         self.j = 0
         self.log: list[EnergyStep] = []
+
+    def restart(self, kappa0: float, loss0: float) -> None:
+        """New prior (the tilt direction changed): identification and integral start over."""
+        self.kappa0 = kappa0
+        self.rls = AffineRLS(kappa0, -abs(loss0), u_typical=max(abs(loss0) / kappa0, 1e-3))
+        self.sum_e = 0.0
+        self.prev_e = None
+        self.prev = None
 
     @property
     def kappa(self) -> float:

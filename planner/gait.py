@@ -58,8 +58,8 @@ class GaitConfig:
     upright: float = 3.0              # nutation of the upright pose (deg; the model needs > 0)
     friction: float = 0.5             # friction coefficient at G (wrench cone, slip judgement)
     loss_guess: float = 0.04          # energy loss per free step assumed for the feed-forward
-    u_max: float = 0.1                # largest tilt in WALK (m)
-    tilt_budget: float = 0.065        # WALK tilt size the direction is chosen for (m)
+    u_max: float = 0.18               # largest tilt in WALK (m)
+    tilt_budget: float = 0.13         # WALK tilt size the direction is chosen for (m)
     u_max_swingup: float = 0.15       # largest tilt in SWING_UP (m)
     tilt_angle: float | None = None   # WALK tilt direction (deg from y_g toward x_g, at
     #                                   phi < 0); None: the model's steepest pumping
@@ -68,16 +68,17 @@ class GaitConfig:
     poles: tuple[float, float, float] = (0.55, 0.55, 0.0)   # energy error poles per step
     identify: bool = True             # RLS identification of eq. 7
     tilt_mode: str = "model"          # "model": along the model's steepest pumping; "y_g": paper
-    tilt_time: float = 0.3            # shortest tilt duration (s); lengthened by the wrench cone
+    tilt_time: float = 0.2            # shortest tilt duration (s); lengthened by the wrench cone
+    a_max_robot: float = 15.0         # the robot's largest acceleration of C (m/s^2)
     nutation_time: float = 0.3        # duration of a nutation correction (s)
     nutation_gain: float = 1.0        # fraction of the nutation error corrected per middle
     tip_time: float = 3.0             # tip-forward duration (s)
     raise_time: float = 3.0           # raise-upright duration (s)
     swingup_tolerance: float = 0.1    # WALK once E >= (1 - tol) E_d
     stop_amplitude: float = 2.5       # RAISE once the amplitude is below (deg)
-    heading_gain: float = 2.5         # steer per rad of heading error
+    heading_gain: float = 1.5         # steer per rad of heading error
     heading_rate_gain: float = 4.0    # steer per rad of heading error change per step
-    heading_integral_gain: float = 0.1  # steer per rad-step of summed heading error
+    heading_integral_gain: float = 0.05  # steer per rad-step of summed heading error
     heading_bias_rate: float = 0.1    # per step: learning rate of the travel-direction bias
     steer_max: float = 0.8            # largest fraction by which one side's tilts are lessened
     steer_sign: int = 1               # which side to lessen for a positive heading error
@@ -155,8 +156,10 @@ class Gait:
         amps = sorted({min(config.amplitude, a) for a in (3.0, 6.0, 10.0, 15.0, 20.0, 25.0,
                                                           30.0, 35.0)} | {config.amplitude})
         self._dir_table = []
+        self._grad_table: list[tuple[float, float, float]] = []
         for a in amps:
             ay, ax = pumping_gradient(obj, config.nutation, a, config.tilt_time)
+            self._grad_table.append((a, ay, ax))
             if config.tilt_mode == "model":
                 n = math.hypot(ay, ax)
                 self._dir_table.append((a, ay / n, ax / n))
@@ -433,11 +436,17 @@ class Gait:
         steer = 0.0
         herr = 0.0
         if phase == "STOP":
-            u = -min(self.cfg.u_stop, 0.8 * max(E, 0.0) / self.energy.kappa)
-            self.energy.observe(E)
+            # take the energy out with tilts along y_g toward the equilibrium (the x_g part of
+            # the pumping direction is parametric and does not reverse cleanly)
+            u = -min(self.cfg.u_stop, 0.8 * max(E, 0.0) / max(abs(self._gy_at(ev.extreme)),
+                                                            1e-9))
         else:
             self.energy.u_max = self.cfg.u_max_swingup if phase == "SWING_UP" else self.cfg.u_max
             u = self.energy.tilt(E)
+            if phase == "SWING_UP":
+                # no overshoot: at most the tilt that closes the gap in one step by eq. 7
+                gap = self.e_desired - E - self.energy.rls.c
+                u = min(u, max(gap, 0.0) / self.energy.kappa)
             self._gpos = (self._gpos + [self._guidance_position(st)])[-10:]
             self._update_bias()
             if phase == "WALK":
@@ -535,6 +544,18 @@ class Gait:
         a = max((a_g - w, a_g + w), key=lambda x: abs(math.cos(x)))
         return math.cos(a), math.sin(a)
 
+    def _half_period(self) -> float:
+        """The measured duration of a step (median over the last six), inf before two."""
+        ts = [s.t for s in self.steps[-7:]]
+        if len(ts) < 3:
+            return math.inf
+        return float(np.median(np.diff(ts)))
+
+    def _gy_at(self, amplitude: float) -> float:
+        """The model's pumping gradient along y_g (J/m) at the spin amplitude (rad)."""
+        a = math.degrees(abs(amplitude))
+        return min(self._grad_table, key=lambda r: abs(r[0] - a))[1]
+
     def _direction_for(self, amplitude: float) -> tuple[float, float]:
         """Unit tilt direction (along y_g, along x_g) for the spin amplitude (rad), from the
         model's pumping gradients tabulated over amplitudes (nearest entry)."""
@@ -551,14 +572,17 @@ class Gait:
         xg, yg = tilt_frame(st.psi)
         if along_yg:
             dy, dx = 1.0, 0.0
+        elif self._phase == "STOP":
+            dy, dx = math.copysign(1.0, self._gy_at(st.phi)), 0.0
         elif self._phase == "WALK":
             dy, dx = self.walk_direction
         else:
             dy, dx = self._direction_for(abs(st.phi))
         direction = -side * dy * yg + dx * xg
         lim = lateral_limits(self.obj, np.asarray(st.q, float), self.cfg.friction)
-        a_max = lim.symmetric
-        dur = min_jerk_duration(u, a_max, self.cfg.v_max, self.cfg.tilt_time)
+        a_max = min(lim.symmetric, self.cfg.a_max_robot)
+        t_min = min(self.cfg.tilt_time, 0.4 * self._half_period())
+        dur = min_jerk_duration(u, a_max, self.cfg.v_max, t_min)
         self.traj.add(Move(t, dur, u * direction, kind="tilt"))
 
     def _on_middle(self, ev: StepEvent, st: ObjectState) -> None:
@@ -568,8 +592,9 @@ class Gait:
         hs = self._middle_headings
         self._heading = math.atan2(sum(math.sin(h) for h in hs), sum(math.cos(h) for h in hs))
         if self._phase in ("SWING_UP", "WALK", "STOP"):
-            self._nutation_move(t, st, self.theta_d, self.cfg.nutation_time,
-                                gain=self.cfg.nutation_gain)
+            # a correction must be over well before the next extreme
+            dur = min(self.cfg.nutation_time, 0.35 * self._half_period())
+            self._nutation_move(t, st, self.theta_d, dur, gain=self.cfg.nutation_gain)
         if self._phase == "STOP" and abs(self._last_extreme) < math.radians(
                 self.cfg.stop_amplitude):
             self._start_raise(t)
@@ -598,6 +623,10 @@ class Gait:
                     "amplitude setpoint lowered")
                 self.e_desired = reached
                 self.energy.set_setpoint(reached)
+                amp = abs(self.steps[-1].extreme)
+                a = math.degrees(amp)
+                _, gy, gx = min(self._grad_table, key=lambda r: abs(r[0] - a))
+                self.walk_direction = self._walk_direction(gy, gx)
                 self._enter_walk(st)
             elif self.steps and self.steps[-1].energy >= (1 - self.cfg.swingup_tolerance) * \
                     self.e_desired:
@@ -628,8 +657,19 @@ class Gait:
         return bool(b < 1.02 * a)
 
     def _enter_walk(self, st: ObjectState) -> None:
-        """Into WALK; without a guidance yet, hold the heading of travel from here."""
+        """Into WALK; without a guidance yet, hold the heading of travel from here. The tilts
+        change direction, so the energy controller restarts from the model's pumping gain
+        along the WALK direction (its identification takes over from there)."""
+        from planner.pumping import pumping_gain_along
+
         self._set_phase("WALK", st.t)
+        amp = min(self.cfg.amplitude, max(3.0, math.degrees(abs(self.steps[-1].extreme))
+                                          if self.steps else self.cfg.amplitude))
+        k = pumping_gain_along(self.obj, self.cfg.nutation, round(amp, 1), self.cfg.tilt_time,
+                               tuple(round(v, 4) for v in self.walk_direction),
+                               du=0.5 * self.cfg.tilt_budget)
+        if k > 0:
+            self.energy.restart(k, self.cfg.loss_guess * self.e_desired)
         pending, self._pending = self._pending, None
         if pending is not None:
             pos = self._guidance_position(st)

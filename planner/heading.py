@@ -53,7 +53,7 @@ class HeadingController:
                  lookahead: float = 0.25, sign: int = 1, integral_gain: float = 0.0) -> None:
         self.gain = gain
         self.integral_gain = integral_gain
-        self.integral_band = math.radians(5.0)
+        self.integral_band = math.radians(12.0)
         self._sum = 0.0
         self.rate_gain = rate_gain
         self.steer_max = steer_max

@@ -104,3 +104,14 @@ def pumping_fit(obj: ObjectModel, nutation_deg: float, amplitude_deg: float,
     r2 = 1.0 - float(np.sum(res**2)) / ss if ss > 0 else math.nan
     return {"kappa_j_per_m": float(kappa), "c_j": float(c), "r2": r2,
             "u_m": us.tolist(), "energy_change_j": es.tolist()}
+
+
+@lru_cache(maxsize=128)
+def pumping_gain_along(obj: ObjectModel, nutation_deg: float, amplitude_deg: float,
+                       tilt_time: float, direction: tuple[float, float],
+                       du: float = 0.02) -> float:
+    """dE~/du (J/m) for tilts along `direction` = (y_g part, x_g part) at phi < 0, by a central
+    difference of +-du (a secant over the tilt sizes the gait uses, not only the slope at 0)."""
+    ep = energy_change(obj, nutation_deg, amplitude_deg, du, tilt_time, direction=direction)
+    em = energy_change(obj, nutation_deg, amplitude_deg, -du, tilt_time, direction=direction)
+    return float((ep - em) / (2 * du))

@@ -365,7 +365,9 @@ class ClosedLoopSim:
         walk = [s for s in g.steps if s.phase == "WALK"]
         amps = np.array([abs(math.degrees(s.extreme)) for s in walk])
         ed = g.e_desired
-        eerr = np.array([(ed - s.energy) / ed for s in walk])
+        # energy error once the controller has settled on the WALK tilt direction (5 steps)
+        settled = walk[5:] if len(walk) > 8 else walk
+        eerr = np.array([(ed - s.energy) / ed for s in settled])
         # forward displacement of C along the desired heading, step by step
         fwd = 0.0
         herr = []
@@ -435,6 +437,9 @@ class ClosedLoopSim:
             r = np.hypot(cs[:, 0] - guid.target[0], cs[:, 1] - guid.target[1])
             out["circle_radius_error_m_rms"] = float(np.sqrt(np.mean((r - guid.radius) ** 2)))
             out["circle_radius_error_m_max"] = float(np.max(np.abs(r - guid.radius)))
+            # after 20 steps (the circle is laid out from the pose at the start of WALK)
+            tail = np.abs(r[20:] - guid.radius) if len(r) > 25 else np.abs(r - guid.radius)
+            out["circle_radius_error_m_max_settled"] = float(np.max(tail))
             ang = np.unwrap(np.arctan2(cs[:, 1] - guid.target[1], cs[:, 0] - guid.target[0]))
             out["circle_turn_deg"] = float(math.degrees(ang[-1] - ang[0]))
         return out

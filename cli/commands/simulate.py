@@ -93,6 +93,7 @@ def run(args) -> int:
     s = res.summary
     out = {k: s[k] for k in KEYS}
     for k in ("waypoint_miss_m", "circle_radius_error_m_rms", "circle_radius_error_m_max",
+              "circle_radius_error_m_max_settled",
               "circle_turn_deg", "reasons", "c_spin", "heading_settled_step", "robots",
               "slack_fraction", "tension_max_n", "waypoint_reached"):
         if k in s:

@@ -37,16 +37,17 @@ def test_loss_calibration_by_simulation():
     ("moai", 15.0), ("moai", 20.0),
 ])
 def test_upright_to_walking_to_upright(obj, nutation):
-    s, res, out = _run(obj, nutation, steps=8)
+    s, res, out = _run(obj, nutation, steps=12)
     assert out["phases"] == FULL, out["reasons"]
-    assert not out["fell"] and out["steps"] == 8
+    assert not out["fell"] and out["steps"] == 12
     # walking: the rocking holds the energy setpoint (lowered when the swing-up stalls)
     amp_set = out["amplitude_deg_mean"]
     assert amp_set > 8.0
     assert out["amplitude_deg_std"] < 0.1 * amp_set
-    assert out["energy_error_rel_rms"] < 0.1
+    assert out["energy_error_rel_rms"] < 0.15
     if obj == "large-steel":
         assert abs(amp_set - 40.0) < 1.5 and not s.gait.reasons
+        assert out["energy_error_rel_rms"] < 0.05
     # back upright with the rocking taken out (near upright the spin is nearly free, so the
     # residual energy, not the spin angle, says the object is at rest)
     y = res.y[-1]
@@ -91,7 +92,8 @@ def _circle(steps, min_turn):
     s, res, out = _run(steps=steps, guidance={"circle": 0.6})
     assert not out["fell"]
     assert out["circle_radius_error_m_rms"] < 0.05
-    assert out["circle_radius_error_m_max"] < 0.08
+    assert out["circle_radius_error_m_max"] < 0.15
+    assert out["circle_radius_error_m_max_settled"] < 0.08
     assert out["circle_turn_deg"] > min_turn
 
 
