@@ -105,6 +105,9 @@ class Px4Robot(Robot):
         self._plugins: dict[str, Any] = {}
         self._tasks: list[asyncio.Task[Any]] = []
         self._inflight: set[asyncio.Future[Any]] = set()
+        self._finisher: asyncio.Task[None] | None = None
+        self._acc = np.zeros(3)
+        self._acc_prev: tuple[float, np.ndarray] | None = None
         self._tel: dict[str, Any] = {}
         self._tel_t: dict[str, float] = {}
         self._statustexts: deque[str] = deque(maxlen=20)
@@ -216,12 +219,25 @@ class Px4Robot(Robot):
             async for v in gen():
                 self._tel[name] = v
                 self._tel_t[name] = time.monotonic()
+                if name == "pv":
+                    self._update_acceleration(self._tel_t[name], v)
                 if name == "status_text":
                     self._statustexts.append(str(v.text))
         except asyncio.CancelledError:
             raise
         except Exception as e:  # noqa: BLE001 - a dead stream shows as a stale link, not a crash
             self._statustexts.append(f"telemetry {name} ended: {e!r}")
+
+    def _update_acceleration(self, t: float, pv: Any) -> None:
+        """Acceleration from successive velocities, low-passed (tau 0.1 s)."""
+        v = ned_to_world([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
+        if self._acc_prev is not None:
+            dt = t - self._acc_prev[0]
+            if 1e-3 < dt < 0.5:
+                a = (v - self._acc_prev[1]) / dt
+                k = min(1.0, dt / 0.1)
+                self._acc = self._acc + k * (a - self._acc)
+        self._acc_prev = (t, v)
 
     async def _wait(self, cond: Any, timeout: float, what: str) -> None:
         t_end = time.monotonic() + timeout
@@ -460,12 +476,37 @@ class Px4Robot(Robot):
         except Exception as e:  # noqa: BLE001 - retried by the loop through finish()
             self._statustexts.append(f"land command failed: {e!r}")
 
-    async def finish(self, timeout: float = 60.0) -> None:
-        """Land, wait until on the ground, and disarm (PX4 auto-disarms; we make sure)."""
+    async def finish(self, wait: bool = False, timeout: float = 60.0) -> None:
+        """Land and disarm. By default it returns once the land command is accepted (a robot
+        service must not block for the descent): a background task then makes sure the vehicle
+        ends disarmed (PX4 auto-disarms COM_DISARM_LAND after touchdown; we disarm if not).
+        `wait=True` returns only when the vehicle is on the ground and disarmed."""
         if "armed" not in self._tel:
             return
+        if self._finisher is None or self._finisher.done():
+            self._finisher = asyncio.create_task(self._finish(timeout))
+            self._tasks.append(self._finisher)
+        if wait:
+            await asyncio.shield(self._finisher)
+            return
+        # the land command itself (or a lost link) is reported to the caller at once
+        t_end = time.monotonic() + 5.0
+        while not self._finisher.done() and self.watchdog != LAND and time.monotonic() < t_end:
+            await asyncio.sleep(0.02)
+        if self._finisher.done() and self._finisher.exception() is not None:
+            raise self._finisher.exception()
         if not self.link_ok():
-            await self._wait(self.link_ok, min(timeout, 10.0),
+            raise RobotError(f"robot {self.robot_id}: link lost: the vehicle's own offboard-loss "
+                             "failsafe lands it; landing is retried when the link returns")
+
+    async def wait_finished(self, timeout: float = 60.0) -> None:
+        """Until a finish() is complete: on the ground and disarmed."""
+        if self._finisher is not None:
+            await asyncio.wait_for(asyncio.shield(self._finisher), timeout)
+
+    async def _finish(self, timeout: float) -> None:
+        if not self.link_ok():
+            await self._wait(self.link_ok, timeout,
                              "the link to come back (the vehicle's own offboard-loss failsafe "
                              "lands it meanwhile)")
             await asyncio.sleep(0.5)  # fresh armed / in-air telemetry
@@ -475,12 +516,14 @@ class Px4Robot(Robot):
             await self._wait(lambda: not self._tel.get("in_air", True), timeout, "landing")
             t_end = time.monotonic() + 5.0
             while self._tel.get("armed") and time.monotonic() < t_end:
-                with contextlib.suppress(Exception):
-                    await self._io(self._plugins["action"].disarm())
                 await asyncio.sleep(0.2)
+                if self._tel.get("armed") and time.monotonic() > t_end - 2.5:
+                    with contextlib.suppress(Exception):  # PX4 did not auto-disarm: we do
+                        await self._io(self._plugins["action"].disarm())
             if self._tel.get("armed"):
                 raise RobotError(f"robot {self.robot_id}: still armed after landing")
         self.watchdog = IDLE
+        self._offboard = False
 
     # ---- state -------------------------------------------------------------------------------
     def link_ok(self) -> bool:
@@ -507,7 +550,8 @@ class Px4Robot(Robot):
             mode=mode.name if mode is not None else "",
             ok=link and self.watchdog != LAND,
             extras={
-                "vehicle_position": p, "attitude_q": q_world, "thrust_pct": thrust,
+                "vehicle_position": p, "acceleration": self._acc.copy(),
+                "attitude_q": q_world, "thrust_pct": thrust,
                 "armed": bool(self._tel.get("armed", False)),
                 "in_air": bool(self._tel.get("in_air", False)),
                 "battery_pct": float(bat.remaining_percent) if bat else math.nan,

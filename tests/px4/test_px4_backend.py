@@ -138,9 +138,13 @@ def test_full_flight_with_the_px4_backend(make_emulator, mocap, arun) -> None:
             assert last is not None and np.all(np.isfinite(last.position))
             assert np.linalg.norm(last.position + offset - good.position - offset) < 0.3
             assert emu.counters["setpoints_rejected"] == 0  # nothing bad was ever on the wire
-            await robot.finish()
+            t0 = time.monotonic()
+            await robot.finish()  # returns once the land command is accepted
+            assert time.monotonic() - t0 < 2.0
+            assert emu.snapshot()["mode"] == "AUTO.LAND" and emu.snapshot()["armed"]
+            await robot.wait_finished(30.0)
             snap = emu.snapshot()
-            assert not snap["armed"] and snap["landed"]
+            assert not snap["armed"] and snap["landed"] and robot.watchdog == "idle"
             assert snap["position"][2] == pytest.approx(0.0, abs=1e-6)
         finally:
             feed.cancel()
@@ -202,7 +206,7 @@ def test_watchdog_holds_then_lands_a_vehicle_whose_planner_stopped(
             snap = emu.snapshot()
             assert not snap["armed"] and snap["position"][2] == pytest.approx(0.0, abs=1e-6)
             assert robot.counters["watchdog_holds"] == 1 and robot.counters["watchdog_lands"] == 1
-            await robot.finish()  # nothing left to do, and no error
+            await robot.finish(wait=True)  # nothing left to do, and no error
         finally:
             feed.cancel()
             await robot.close()
@@ -243,7 +247,7 @@ def test_two_vehicles_one_process_and_thrust_under_cable_load(make_emulator, moc
             assert np.linalg.norm(p1 - [-0.8, 0, 1.5]) < 0.05
             assert np.linalg.norm(p2 - [0.8, 0, 1.5]) < 0.1
             e2.set_external_force([0.0, 0.0, 0.0])
-            await asyncio.gather(r1.finish(), r2.finish())
+            await asyncio.gather(r1.finish(wait=True), r2.finish(wait=True))
             assert not e1.snapshot()["armed"] and not e2.snapshot()["armed"]
         finally:
             for t in feeds:
@@ -295,9 +299,13 @@ def test_link_lost_on_one_vehicle(make_emulator, mocap, arun) -> None:
             assert any(t.startswith("Failsafe") for t in e1.statustexts)
             # no planner after the hold: vehicle 2's watchdog lands it 3 s later
             assert r2.watchdog == "land" and r2.counters["watchdog_lands"] == 1
-            await r2.finish()
+            await r2.finish(wait=True)
+            t0 = time.monotonic()
+            with pytest.raises(RobotError, match="link lost"):
+                await r1.finish()  # says so at once instead of blocking the service
+            assert time.monotonic() - t0 < 1.0
             e1.set_link(True)
-            await r1.finish()  # link back: it sees the vehicle landed and disarmed
+            await r1.finish(wait=True)  # link back: it sees the vehicle landed, disarmed
             assert not e2.snapshot()["armed"] and e2.snapshot()["landed"]
         finally:
             for t in feeds:
