@@ -85,7 +85,7 @@ def _parse_params(items: list[str]) -> dict[str, float | int]:
 
 
 def run_px4(args: Any) -> int:
-    from sim.px4_emulator import MultirotorParams, Px4Emulator
+    from sim.px4_emulator import MultirotorParams, Px4Fleet
     from sim.px4_emulator.multirotor import G
 
     if not 1 <= args.port <= 65535:
@@ -104,19 +104,14 @@ def run_px4(args: Any) -> int:
         raise CliError("--bind-port works with a single vehicle only")
     params = MultirotorParams(mass=args.mass, max_thrust_n=args.thrust_to_weight * args.mass * G)
     px4_params = _parse_params(args.param)
-    emus = []
     try:
-        for i in range(args.count):
-            sysid = args.sysid + i
-            emus.append(Px4Emulator(
-                args.port + i, sysid, bind_port=args.bind_port, params=params,
-                position=(x + i * args.spacing, y, 0.0), gps=not args.no_gps,
-                px4_params=px4_params,
-                log=lambda s, n=sysid: print(f"[px4 {n}] {s}", file=sys.stderr)))
+        fleet = Px4Fleet(args.count, args.port, args.sysid, bind_port=args.bind_port,
+                         params=params, origin=(x, y), spacing=args.spacing,
+                         gps=not args.no_gps, px4_params=px4_params,
+                         log=lambda s: print(s, file=sys.stderr))
     except OSError as e:
-        for emu in emus:
-            emu.stop()
         raise CliError(f"cannot bind UDP port {args.bind_port} on 127.0.0.1: {e}") from None
+    emus = fleet.vehicles
     for emu in emus:
         emu.start()
         print(f"PX4 emulator sysid {emu.sysid}: 127.0.0.1:{emu.local_port} -> "
@@ -154,5 +149,9 @@ def run_px4(args: Any) -> int:
         result.update(vehicles[0])
     else:
         result["vehicles"] = vehicles
-    emit(result, args.json, title="PX4 emulator")
+    if args.json or len(vehicles) == 1:
+        emit(result, args.json, title="PX4 emulator")
+    else:
+        for v in vehicles:
+            emit(v, False, title=f"PX4 emulator sysid {v['sysid']}")
     return 130 if interrupted else 0

@@ -194,6 +194,7 @@ class Px4Emulator:
         self._running = False
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+            self._thread = None
         self._sock.close()
 
     def __enter__(self) -> Px4Emulator:
