@@ -36,7 +36,9 @@ class EstimatorService(ServiceBase):
 
     def setup(self) -> None:
         if self.backend == "truth":
-            self.bus.subscribe(Keys.SIM_TRUTH, self.enqueue)
+            # the pass-through is a few microseconds of work: done on the zenoh thread, it
+            # saves the hand-off to the main thread (one scheduling delay less per state)
+            self.bus.subscribe(Keys.SIM_TRUTH, self.handle)
             return
         from estimator.filter import EstimatorConfig, ObjectEstimator
         from services.layout import team

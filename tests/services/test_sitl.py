@@ -14,16 +14,20 @@ from mcap.reader import make_reader
 
 from analysis.report import KEYS
 from cli.commands.sitl import run_sitl
-from services.mcaplog import log_files
+from services.mcaplog import is_complete, iter_messages, log_files
 
 
 def _check_log(out) -> None:
+    """Every file of the run reads and every channel has a schema: complete files with mcap's
+    seeking reader, a torn one (a killed logger's) with the streaming reader."""
     for f in log_files(out / "run.mcap"):
-        with open(f, "rb") as fh:
-            summary = make_reader(fh).get_summary()
-        if summary is None:  # a torn file (killed logger) still reads with the stream reader
-            continue
-        assert all(c.schema_id != 0 for c in summary.channels.values())
+        if is_complete(f):
+            with open(f, "rb") as fh:
+                summary = make_reader(fh).get_summary()
+            assert all(c.schema_id != 0 for c in summary.channels.values())
+        else:
+            msgs = list(iter_messages(f))
+            assert msgs and all(x.schema for x in msgs)
 
 
 @pytest.mark.sitl
