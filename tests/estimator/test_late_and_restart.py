@@ -116,3 +116,18 @@ def test_restart_mid_walk_reconverges_within_one_step(obj, truth, helpers):
         # it kept finding the step events after the restart
         evs = [e for e in run.obs.estimator.events if e["t"] > t_r + step]
         assert len(evs) >= 4
+
+
+def test_compiled_update_equals_filterpys(obj, truth):
+    """The compiled Joseph-form update is filterpy's ExtendedKalmanFilter.update, faster."""
+    from dataclasses import replace
+
+    samples, obs = _measured(obj, truth, 1.5)
+    a = ObjectEstimator(obj, obs.estimator.cfg)
+    b = ObjectEstimator(obj, replace(obs.estimator.cfg, filterpy_update=True))
+    _feed(a, samples)
+    _feed(b, samples)
+    sa, sb = a.state(1.5), b.state(1.5)
+    assert np.allclose(sa.q, sb.q, atol=1e-9) and np.allclose(sa.qd, sb.qd, atol=1e-8)
+    assert np.allclose(a.ekf.P, b.ekf.P, rtol=1e-6, atol=1e-12)
+    assert a.counters == b.counters

@@ -53,7 +53,7 @@ def test_logger_records_every_key_with_its_schema_and_foxglove_topics(
     pub = client("pub")
     time.sleep(0.3)
     n = 300
-    for k in range(n):
+    for _ in range(n):
         t = time.monotonic()
         pub.put(m.Keys.OBJECT_STATE, _state(t), block=True)  # reliable: exact counts
         pub.put(m.Keys.robot_state("arm0"), _robot(t), block=True)

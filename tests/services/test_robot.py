@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from firmware_bridge.robot import SetpointRejected, Setpoint, create_robot
+from firmware_bridge.robot import Setpoint, SetpointRejected, create_robot
 from services import messages as m
 
 ROBOT = """

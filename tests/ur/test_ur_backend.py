@@ -105,19 +105,23 @@ def test_backend_tracks_c_and_reports_world_state(emulator) -> None:
         np.testing.assert_allclose(st.position, start, atol=1e-5)  # prepare(): moveL, done
         lag, rms = await _stream(rb, start, 2.0)
         assert rms < 0.006 and lag < 0.2, (lag, rms)
+        assert (await rb.state()).mode == "servo"
+        assert emulator.get("command_log")[-1][2] == "servoJ"
+        await rb.hold()
+        await asyncio.sleep(0.3)
         st = await rb.state()
         snap = emulator.snapshot()
         # the published world position is the emulator's TCP through the base calibration
         np.testing.assert_allclose(st.position, base_to_world(rb.base, snap.tcp_pose[:3]),
-                                   atol=2e-3)
+                                   atol=1e-5)
         ex = st.extras
         assert set(ex) >= {"q", "qd", "tcp_pose_base", "tcp_speed_base", "tcp_wrench_base",
                            "speed", "safety"}
-        # q and the TCP pose are read one after the other from a moving arm: 2 mm
-        np.testing.assert_allclose(K.fk_pose(rb.model, np.array(ex["q"]), rb.tcp)[:3],
-                                   ex["tcp_pose_base"][:3], atol=2e-3)
-        assert ex["safety"] == "normal" and st.ok and st.mode == "servo"
-        assert emulator.get("command_log")[-1][2] == "servoJ"
+        np.testing.assert_allclose(K.fk_pose(rb.model, np.array(ex["q"]), rb.tcp),
+                                   ex["tcp_pose_base"], atol=1e-9)
+        assert ex["speed"] < 1e-3
+        assert ex["safety"] == "normal" and st.ok and st.mode == "hold"
+        assert emulator.get("command_log")[-1][2] == "servoStop"
         await rb.finish()
         await rb.close()
 
@@ -174,9 +178,9 @@ def test_stale_setpoints_servo_stop(emulator) -> None:
 
 def test_protective_stop_is_detected_and_recovered_through_the_dashboard(emulator) -> None:
     async def run() -> None:
-        # the backend's own checks loosened on purpose, so that a jump reaches the arm and
-        # breaks its acceleration limit, as a misconfigured planner would
-        rb, start = await _start(emulator, max_jump_m=10.0)
+        # the backend's own checks and its servo smoothing off on purpose, so that a jump
+        # reaches the arm and breaks its joint speed limit, as a misconfigured backend would
+        rb, start = await _start(emulator, max_jump_m=10.0, servo_smoothing=False)
         await _stream(rb, start, 0.3)
         await rb.send(Setpoint(position=start + np.array([0.0, 0.0, 0.25]),
                                deadline=time.monotonic() + 0.2))

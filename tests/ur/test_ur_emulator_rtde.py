@@ -210,13 +210,13 @@ def test_joint_limit_breach_is_a_protective_stop_recovered_through_the_dashboard
     good[0] += 0.1
     assert c.moveJ(list(good), 1.0, 1.4)
     np.testing.assert_allclose(r.getActualQ(), good, atol=1e-9)
-    # a servo jump needs more than the joint acceleration limit: protective stop again
+    # a servo jump: the drives saturate, the joint speed limit breaks: protective stop again
     jump = good.copy()
     jump[5] += 1.0
     c.servoJ(list(jump), 0.5, 0.5, 0.002, 0.05, 500)
     assert wait_until(r.isProtectiveStopped, 1.0)
     events = " ".join(m for _, m in emulator.get("events"))
-    assert "joint position limit" in events and "acceleration limit" in events
+    assert "joint position limit" in events and "joint speed limit" in events
     assert emulator.get("protective_stops") == 2
     c.disconnect()
 
