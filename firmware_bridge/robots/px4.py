@@ -69,7 +69,13 @@ def _vec(config: Mapping[str, Any], key: str, default: list[float]) -> np.ndarra
 
 @register("px4")
 class Px4Robot(Robot):
-    """One PX4 vehicle over MAVSDK. Config keys: see helper README (`connection` required)."""
+    """One PX4 vehicle over MAVSDK.
+
+    Config keys: connection (required, e.g. "udpin://0.0.0.0:14540"), attachment_offset,
+    fence_min, fence_max, max_speed, takeoff_altitude_m, approach_speed, setpoint_rate_hz,
+    vision_rate_hz, mocap_max_age_s, hold_after_s, land_after_s, hold_brake_s, yaw_deg,
+    px4_params, connect_timeout_s, health_timeout_s. Feed the vehicle's mocap pose with
+    push_mocap() (indoors the position estimate, and so arming, depends on it)."""
 
     def __init__(self, robot_id: str, config: Mapping[str, Any]) -> None:
         super().__init__(robot_id, config)
@@ -314,6 +320,8 @@ class Px4Robot(Robot):
     async def takeoff(self, altitude_m: float | None = None) -> None:
         alt = self.takeoff_altitude_m if altitude_m is None else float(altitude_m)
         act = self._plugins["action"]
+        if self._tel.get("in_air"):
+            return  # already flying (prepare() again after a hold): nothing to take off
         p0, _ = self._vehicle_world()
         self._ground_z = float(p0[2])
         try:
