@@ -209,7 +209,7 @@ def full_state(x, R):
 
 
 @_jit
-def _f(x, p, ref, fext, c_spin):
+def _f(x, p, ref, fext, c_spin, sc):
     """Time derivative of the 8 kinematic states: rolling for D, the DAE for the rates."""
     y = full_state(x, p[1])
     qdd, _lam = dae.accelerations(y, p, ref, fext, c_spin, 0.0)
@@ -226,39 +226,50 @@ def _f(x, p, ref, fext, c_spin):
 
 
 @_jit
-def propagate(x, p, a_c, c_spin, dt):
-    """One RK4 step of the constrained process model and its state-transition matrix F.
+def _rk4(x, p, ref, fext, c_spin, dt, sc):
+    k1 = _f(x, p, ref, fext, c_spin, sc)
+    xt = x.copy()
+    for i in range(NKIN):
+        xt[i] = x[i] + 0.5 * dt * k1[i]
+    k2 = _f(xt, p, ref, fext, c_spin, sc)
+    for i in range(NKIN):
+        xt[i] = x[i] + 0.5 * dt * k2[i]
+    k3 = _f(xt, p, ref, fext, c_spin, sc)
+    for i in range(NKIN):
+        xt[i] = x[i] + dt * k3[i]
+    k4 = _f(xt, p, ref, fext, c_spin, sc)
+    xn = x.copy()
+    for i in range(NKIN):
+        xn[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return xn, k1
 
-    a_c is the horizontal acceleration of C (zero when unknown). F = I + dt J + dt^2/2 J^2
-    with J the finite-difference Jacobian of the model at x."""
+
+@_jit
+def _transition(x, k1, p, ref, fext, c_spin, dt, sc):
+    """F = I + dt J + dt^2/2 J^2 with J the finite-difference Jacobian of the model at x
+    (x_D, y_D, the bias and delta do not enter it)."""
+    J = np.zeros((NX, NX))
+    xt = x.copy()
+    for j in range(2, NKIN):
+        xt[:] = x
+        xt[j] += _FD
+        fj = _f(xt, p, ref, fext, c_spin, sc)
+        for i in range(NKIN):
+            J[i, j] = (fj[i] - k1[i]) / _FD
+    return np.eye(NX) + dt * J + 0.5 * dt * dt * (J @ J)
+
+
+@_jit
+def propagate(x, p, a_c, c_spin, dt):
+    """One RK4 step of the constrained process model and its state-transition matrix F
+    (a_c: the horizontal acceleration of C, zero when unknown)."""
     ref = np.zeros(6)
     ref[4] = a_c[0]
     ref[5] = a_c[1]
     fext = np.zeros(3)
-    k1 = _f(x, p, ref, fext, c_spin)
-    xt = x.copy()
-    for i in range(NKIN):
-        xt[i] = x[i] + 0.5 * dt * k1[i]
-    k2 = _f(xt, p, ref, fext, c_spin)
-    for i in range(NKIN):
-        xt[i] = x[i] + 0.5 * dt * k2[i]
-    k3 = _f(xt, p, ref, fext, c_spin)
-    for i in range(NKIN):
-        xt[i] = x[i] + dt * k3[i]
-    k4 = _f(xt, p, ref, fext, c_spin)
-    xn = x.copy()
-    for i in range(NKIN):
-        xn[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    # Jacobian of the model (x_D, y_D do not enter it)
-    J = np.zeros((NX, NX))
-    for j in range(2, NKIN):
-        xt[:] = x
-        xt[j] += _FD
-        fj = _f(xt, p, ref, fext, c_spin)
-        for i in range(NKIN):
-            J[i, j] = (fj[i] - k1[i]) / _FD
-    F = np.eye(NX) + dt * J + 0.5 * dt * dt * (J @ J)
-    return xn, F
+    sc = 0  # no scratch: dae.accelerations is the public kernel
+    xn, k1 = _rk4(x, p, ref, fext, c_spin, dt, sc)
+    return xn, _transition(x, k1, p, ref, fext, c_spin, dt, sc)
 
 
 @_jit
@@ -400,3 +411,60 @@ def stack(y1, H1, y2, H2):
     H[:n1] = H1
     H[n1:] = H2
     return y, H
+
+
+@_jit
+def propagate_cov(x, P, Qc, p, a_c, c_spin, dt, max_step):
+    """x over dt in RK4 steps of at most max_step and P with one transition matrix (the
+    output of a state query, a few tens of ms ahead of the filter)."""
+    ref = np.zeros(6)
+    ref[4] = a_c[0]
+    ref[5] = a_c[1]
+    fext = np.zeros(3)
+    sc = 0  # no scratch: dae.accelerations is the public kernel
+    n = max(1, int(math.ceil(dt / max_step)))
+    h = dt / n
+    x0 = x.copy()
+    k0 = _f(x0, p, ref, fext, c_spin, sc)
+    for _ in range(n):
+        x, _k = _rk4(x, p, ref, fext, c_spin, h, sc)
+    x[3] = min(max(x[3], 0.02), 1.55)
+    F = _transition(x0, k0, p, ref, fext, c_spin, dt, sc)
+    return x, F @ P @ F.T + Qc * dt
+
+
+@_jit
+def outputs(x, P, p):
+    """D, C, G, q_dot and the variance of E = T + V (first order) at the filter state."""
+    D = np.empty(3)
+    CM = np.empty(3)
+    C = np.empty(3)
+    G = np.empty(3)
+    dae.points(x[0], x[1], x[2], x[3], x[4], p[0], p[1], p[2], p[3], p[4], p[5], D, CM, C, G)
+    y = full_state(x, p[1])
+    _, grad = energy_and_gradient(x, p)
+    var = grad @ P @ grad
+    return D, C, G, y[5:].copy(), var
+
+
+@_jit
+def gated_update(x, P, y, H, R, gate):
+    """Kalman update in Joseph form, x + K y and (I - K H) P (I - K H)^T + K R K^T, applied
+    only when the Mahalanobis distance y^T S^-1 y is below `gate`. Returns (applied, d2, x, P);
+    the same equations as filterpy's ExtendedKalmanFilter.update, without its per-call
+    copies."""
+    PHt = P @ H.T
+    S = H @ PHt + R
+    try:
+        Si = np.linalg.inv(S)
+    except Exception:  # noqa: BLE001 - numba raises a generic error on singular S
+        return False, np.inf, x, P
+    d2 = float(y @ (Si @ y))
+    if not (d2 <= gate):
+        return False, d2, x, P
+    K = PHt @ Si
+    xn = x + K @ y
+    IKH = np.eye(x.shape[0]) - K @ H
+    Pn = IKH @ P @ IKH.T + K @ R @ K.T
+    Pn = 0.5 * (Pn + Pn.T)
+    return True, d2, xn, Pn

@@ -26,6 +26,7 @@ never reaches the filter.
 from __future__ import annotations
 
 import bisect
+import heapq
 import math
 from dataclasses import dataclass, field
 
@@ -72,12 +73,16 @@ class EstimatorConfig:
     rate_noise: float = 0.25         # rad/s^2/sqrt(Hz) on the Euler rates
     slip_noise: float = 0.002        # m/sqrt(s) on x_D, y_D
     yaw_offset_walk: float = 0.002   # rad/sqrt(s)
-    c_jerk: float = 100.0            # spectral density of the jerk of C (tracker), m^2/s^5
+    c_jerk: float = 300.0           # spectral density of the jerk of C (tracker), m^2/s^5
     use_c_accel: bool = True
     max_substep: float = 0.005
+    accel_coupling: float = 1.0      # rate noise grows by (|a_C| / accel_coupling)^2 (m/s^2)
+    gyro_max_innovation: float = 3.0  # rad/s: a larger gyro innovation is an outlier
+    filterpy_update: bool = False    # filterpy's EKF.update instead of the compiled one
     # robustness
     gate_prob: float = 0.9999
     history: float = 0.5
+    reorder_delay: float = 0.0       # hold samples this long before applying them (s)
     quat_norm_tol: float = 0.02
     max_future: float = 1.0
     reinit_after: int = 25
@@ -202,6 +207,7 @@ class ObjectEstimator:
         self._t_meas = -math.inf
         self._t_latest = -math.inf
         self._a_c = np.zeros(2)
+        self._pending: list[tuple[float, int, _Item]] = []
         self._items: list[_Item] = []
         self._times: list[float] = []
         self._ckpts: list[_Ckpt] = []
@@ -269,6 +275,7 @@ class ObjectEstimator:
         if not self.initialized or not math.isfinite(t):
             return ObjectState(t=float(t) if math.isfinite(t) else 0.0, q=np.zeros(5),
                                qd=np.zeros(5), valid=False)
+        self._flush(t - self.cfg.reorder_delay)
         if t >= self._t:
             ck = _Ckpt(self._t, self.ekf.x, self.ekf.P, self._a_c, self._t_meas)
         else:
@@ -276,7 +283,10 @@ class ObjectEstimator:
             ck = self._ckpts[i] if i >= 0 else self._base
             if ck is None:
                 ck = _Ckpt(self._t, self.ekf.x, self.ekf.P, self._a_c, self._t_meas)
-        x, P = self._propagate(ck.x.copy(), ck.P.copy(), ck.a_c, t - ck.t)
+        x, P = ck.x.copy(), ck.P.copy()
+        if t > ck.t:
+            x, P = K.propagate_cov(x, P, self._Q(ck.a_c), self.p, ck.a_c, self.cfg.c_spin, t - ck.t,
+                                   2.0 * self.cfg.max_substep)
         st = self._object_state(t, x, P, valid=(t - ck.t_meas) <= self.cfg.stale_after)
         if t > self._t_state:
             self._t_state = t
@@ -335,11 +345,20 @@ class ObjectEstimator:
         if not self.initialized:
             if not self._initialize(item):
                 return
-        if item.t >= self._t:
-            self._process(item, first=True)
-            self._record(item)
-        else:
-            self._rewind_insert(item)
+        heapq.heappush(self._pending, (item.t, item.seq, item))
+        self._flush(self._t_latest - self.cfg.reorder_delay)
+
+    def _flush(self, t_lim: float) -> None:
+        """Apply the held samples measured up to t_lim, in time order; a sample older than
+        the filter's time (later than the reorder delay) is put in its place by a re-run."""
+        pending = self._pending
+        while pending and pending[0][0] <= t_lim:
+            item = heapq.heappop(pending)[2]
+            if item.t >= self._t:
+                self._process(item, first=True)
+                self._record(item)
+            else:
+                self._rewind_insert(item)
         self._trim()
 
     def _record(self, item: _Item) -> None:
@@ -380,17 +399,15 @@ class ObjectEstimator:
             del self._items[:n], self._times[:n], self._ckpts[:n]
 
     # ----------------------------------------------------------------- filter
-    def _propagate(self, x: np.ndarray, P: np.ndarray, a_c: np.ndarray, dt: float
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        if dt <= 0.0:
-            return x, P
-        n = max(1, int(math.ceil(dt / self.cfg.max_substep)))
-        h = dt / n
-        for _ in range(n):
-            x, F = K.propagate(x, self.p, a_c, self.cfg.c_spin, h)
-            P = F @ P @ F.T + self._Qc * h
-        x[3] = min(max(x[3], 0.02), 1.55)
-        return x, P
+    def _Q(self, a_c: np.ndarray) -> np.ndarray:
+        """Process noise density: the rates are less certain while C accelerates (the
+        tracked acceleration of C lags a hard tilt)."""
+        a2 = float(a_c @ a_c) / self.cfg.accel_coupling**2
+        if a2 == 0.0:
+            return self._Qc
+        Q = self._Qc.copy()
+        Q[5:8, 5:8] *= 1.0 + a2
+        return Q
 
     def _predict(self, t: float) -> None:
         dt = t - self._t
@@ -399,7 +416,7 @@ class ObjectEstimator:
         n = max(1, int(math.ceil(dt / self.cfg.max_substep)))
         h = dt / n
         ekf = self.ekf
-        ekf.Q = self._Qc * h
+        ekf.Q = self._Q(self._a_c) * h
         for _ in range(n):
             x, F = K.propagate(ekf.x, self.p, self._a_c, self.cfg.c_spin, h)
             ekf.F = F
@@ -409,21 +426,30 @@ class ObjectEstimator:
 
     def _update(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, key: str, first: bool
                 ) -> bool:
-        """Gate the innovation y by its Mahalanobis distance, then apply it with filterpy."""
+        """Gate the innovation y by its Mahalanobis distance, then apply it (the compiled
+        Joseph-form update, or filterpy's `update` when config.filterpy_update)."""
         ekf = self.ekf
-        d2 = K.mahalanobis2(y, H, ekf.P, R)
-        if not math.isfinite(d2) or d2 > self._gate[len(y)]:
+        gate = self._gate[len(y)]
+        if self.cfg.filterpy_update:
+            d2 = K.mahalanobis2(y, H, ekf.P, R)
+            ok = math.isfinite(d2) and d2 <= gate
+            if ok:
+                x0, P0 = ekf.x.copy(), ekf.P.copy()
+                ekf.update(y, HJacobian=lambda _x: H, Hx=lambda _x: np.zeros(len(y)), R=R)
+                ekf.P = 0.5 * (ekf.P + ekf.P.T)
+                xn, Pn = ekf.x, ekf.P
+                ekf.x, ekf.P = x0, P0
+        else:
+            ok, d2, xn, Pn = K.gated_update(ekf.x, ekf.P, y, H, R, gate)
+        if not ok:
             if first:
                 self._count(f"gated_{key}")
             return False
-        x0, P0 = ekf.x.copy(), ekf.P.copy()
-        ekf.update(y, HJacobian=lambda _x: H, Hx=lambda _x: np.zeros(len(y)), R=R)
-        if not (np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))):
-            ekf.x, ekf.P = x0, P0
+        if not (np.all(np.isfinite(xn)) and np.all(np.isfinite(Pn))):
             if first:
                 self._count("numeric_reject")
             return False
-        ekf.P = 0.5 * (ekf.P + ekf.P.T)
+        ekf.x, ekf.P = xn, Pn
         return True
 
     def _process(self, item: _Item, first: bool) -> None:
@@ -436,7 +462,16 @@ class ObjectEstimator:
             y, H = K.stack(yg, Hg, yq, Hq)
             ok = self._update(y, H, self._R_imu, "imu", False)
             if not ok:  # one of the two is bad: gate them one by one
-                ok = self._update(yg, Hg, self._R_gyro, "gyro", first)
+                ok = self._update(yg, Hg, self._R_gyro, "gyro", False)
+                if not ok and float(np.max(np.abs(yg))) < self.cfg.gyro_max_innovation:
+                    # a plausible rate the model did not foresee (a hard tilt of C): the gyro
+                    # is the direct measurement of the rates, so widen them and take it
+                    self.ekf.P[5:8, 5:8] += np.eye(3) * float(yg @ yg)
+                    ok = self._update(yg, Hg, self._R_gyro, "gyro", False)
+                    if first:
+                        self._count("widened_rates")
+                if not ok and first:
+                    self._count("gated_gyro")
                 yq, Hq = K.imu_quat_residual(self.ekf.x, R_meas, self.R_bi)
                 ok = self._update(yq, Hq, self._R_quat, "imu_quat", first) or ok
             if first:
@@ -537,15 +572,10 @@ class ObjectEstimator:
     def _object_state(self, t: float, x: np.ndarray, P: np.ndarray, valid: bool
                       ) -> ObjectState:
         q = x[:5].copy()
-        qd = np.empty(5)
-        qd[0], qd[1] = K.rolling_velocity(x, self.obj.radius)
-        qd[2:5] = x[5:8]
-        pts = kinematics.points(self.obj, q)
-        _, grad = K.energy_and_gradient(x, self.p)
+        D, C, G, qd, var = K.outputs(x, P, self.p)
         e = energy_mod.mechanical_energy(self.obj, q, qd)
-        e_osc = energy_mod.oscillation_energy(self.obj, q, qd)
-        var = float(grad @ P @ grad)
+        e_osc = e - energy_mod.equilibrium_potential(self.obj, float(C[2]))
         ok = valid and bool(np.all(np.isfinite(x))) and 0.02 < q[3] < 1.55
-        return ObjectState(t=float(t), q=q, qd=qd, G=pts["G"], D=pts["D"], C=pts["C"],
+        return ObjectState(t=float(t), q=q, qd=qd, G=G, D=D, C=C,
                            energy=float(e), energy_osc=float(e_osc),
                            energy_std=math.sqrt(max(var, 0.0)), valid=ok)
