@@ -247,6 +247,13 @@ def test_two_vehicles_one_process_and_thrust_under_cable_load(make_emulator, moc
             assert np.linalg.norm(p1 - [-0.8, 0, 1.5]) < 0.05
             assert np.linalg.norm(p2 - [0.8, 0, 1.5]) < 0.1
             e2.set_external_force([0.0, 0.0, 0.0])
+            # prepare() again on a flying vehicle: no second takeoff, it flies to the new start
+            await r1.hold()
+            t0 = time.monotonic()
+            await r1.prepare(Setpoint(position=np.array([-0.8, 0.4, 1.3])))
+            assert time.monotonic() - t0 < 8.0
+            assert np.linalg.norm(e1.snapshot()["position"] - [-0.8, 0.4, 1.3]) < 0.1
+            assert e1.snapshot()["mode"] == "OFFBOARD"
             await asyncio.gather(r1.finish(wait=True), r2.finish(wait=True))
             assert not e1.snapshot()["armed"] and not e2.snapshot()["armed"]
         finally:
