@@ -105,6 +105,7 @@ class Multirotor:
         self.vel_int = np.zeros(3)
         self.battery_wh = self.p.battery_capacity_wh
         self.armed = False
+        self._q_cache: np.ndarray | None = None
 
     # ---- controller -------------------------------------------------------------------------
     def reset_controller(self) -> None:
@@ -171,6 +172,7 @@ class Multirotor:
     def step(self, dt: float) -> None:
         """Advance the plant by dt (semi-implicit Euler, dt <= 5 ms)."""
         p = self.p
+        self._q_cache = None
         # attitude: body z axis follows the commanded direction (2nd order)
         wn, z = p.omega_att, p.zeta_att
         acc_axis = wn * wn * (self.thrust_dir_sp - self.z_axis) - 2 * z * wn * self.z_axis_rate
@@ -216,17 +218,20 @@ class Multirotor:
     def quaternion(self) -> np.ndarray:
         """Attitude of the FLU body in the world, (w, x, y, z): z axis = thrust axis, x axis =
         heading projected onto the plane normal to it."""
+        if self._q_cache is not None:
+            return self._q_cache.copy()
         zb = self.z_axis
         h = np.array([math.cos(self.yaw), math.sin(self.yaw), 0.0])
-        yb = np.cross(zb, h)
+        yb = _cross(zb, h)
         yb /= np.linalg.norm(yb)
-        xb = np.cross(yb, zb)
+        xb = _cross(yb, zb)
         r = np.column_stack([xb, yb, zb])
-        return _matrix_to_quat(r)
+        self._q_cache = _matrix_to_quat(r)
+        return self._q_cache.copy()
 
     def body_rates(self) -> np.ndarray:
         """Approximate body angular velocity (FLU) from the motion of the thrust axis and yaw."""
-        w_world = np.cross(self.z_axis, self.z_axis_rate) + self.yaw_rate * EZ
+        w_world = _cross(self.z_axis, self.z_axis_rate) + self.yaw_rate * EZ
         r = quat_to_matrix(self.quaternion())
         return r.T @ w_world
 
@@ -237,6 +242,13 @@ class Multirotor:
     @property
     def battery_remaining(self) -> float:
         return self.battery_wh / self.p.battery_capacity_wh
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """3-vector cross product (np.cross costs ~10 us of overhead per call)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _matrix_to_quat(r: np.ndarray) -> np.ndarray:
