@@ -210,6 +210,7 @@ def test_world_force_hook_loads_the_vehicle(make_emulator, raw_client) -> None:
         return np.array([0.0, 0.0, -load * 9.80665])  # taut and lifted: its weight
 
     emu.set_force_hook(cable)
+    t_hook = time.monotonic()
     dip = []
     for _ in range(120):  # PX4's velocity integrator (MPC_Z_VEL_I_ACC 2) takes seconds
         time.sleep(0.1)
@@ -222,7 +223,8 @@ def test_world_force_hook_loads_the_vehicle(make_emulator, raw_client) -> None:
     assert s["thrust_pct"] == pytest.approx(expected, abs=0.5) and 25 < expected < 27
     out = c.wait("ACTUATOR_OUTPUT_STATUS", since=time.monotonic())
     assert 100 * np.mean(out.actuator[:4]) == pytest.approx(expected, abs=0.7)
-    assert 200 < len(calls) / 12.0 < 300  # called at the physics rate (250 Hz)
+    n_calls, elapsed = len(calls), time.monotonic() - t_hook
+    assert 200 < n_calls / elapsed < 300  # called at the physics rate (250 Hz)
     # a broken world is ignored and counted, the vehicle keeps flying
     emu.set_force_hook(lambda t, p, v: np.array([math.nan, 0.0, 0.0]))
     time.sleep(0.3)
