@@ -164,6 +164,8 @@ class ObjectEstimator:
 
     def __init__(self, obj: ObjectModel, config: EstimatorConfig | None = None,
                  c_height: float | None = None) -> None:
+        """`c_height`: the height (m) at which the robot holds C, if known; it is used as a
+        measurement while no control-point samples arrive (IMU alone without robot state)."""
         self.obj = obj
         self.cfg = config or EstimatorConfig()
         c = self.cfg
@@ -474,6 +476,13 @@ class ObjectEstimator:
                     self._count("gated_gyro")
                 yq, Hq = K.imu_quat_residual(self.ekf.x, R_meas, self.R_bi)
                 ok = self._update(yq, Hq, self._R_quat, "imu_quat", first) or ok
+            if self.c_height is not None and (self._last_c is None
+                                              or item.t - self._last_c[0] > 0.1):
+                # no robot state: the known height of C still pins the nutation
+                yc, Hc = K.c_residual(self.ekf.x, np.array([0.0, 0.0, self.c_height]),
+                                      self.p, 3)
+                self._update(yc[2:], np.ascontiguousarray(Hc[2:]), self._R_c[2:, 2:],
+                             "c_height", first)
             if first:
                 self._count("imu")
         elif item.kind == "mocap":

@@ -270,10 +270,10 @@ def scripted_walk(obj: ObjectModel, duration: float, nutation: float = math.radi
     """Rock and walk the object for `duration` s with an open-loop gait on the truth.
 
     Starts at rest at spin phi0 from `kinematics.configuration`/`consistent_velocity`; at every
-    end of a step (phi_dot = 0) C is tilted along y_b (tangent to the base at G) by
-    u = u_ff + k_energy * (E_des - E_osc) / E_des * u_ff-scaled, over `tilt_time` with a
-    minimum-jerk profile, alternating sides, so energy is pumped against the spin damping
-    `c_spin` and G walks."""
+    end of a step (phi_dot = 0) C is tilted along y_b (tangent to the base at G, away from the
+    side of the spin) by u = u_ff (1 + 4 k_energy (E_des - E_osc) / E_des), clipped to
+    [0, u_max], over `tilt_time` with a minimum-jerk profile, so energy is pumped against the
+    spin damping `c_spin` (E_des from the spin `amplitude`) and G walks."""
     p = np.array(obj.params)
     q = kinematics.configuration(obj, np.zeros(3), nutation=nutation, phi=phi0)
     qd = kinematics.consistent_velocity(obj, q, 0.0)

@@ -195,3 +195,44 @@ def test_state_query_with_bad_time_does_not_crash(clean):
     assert o.estimator.state(float("nan")).valid is False
     st = o.estimator.state(-5.0)  # before the filter started: the oldest checkpoint
     assert np.all(np.isfinite(st.q))
+
+
+def test_robot_mocap_body_gives_the_control_point(obj, truth):
+    """A robot's mocap body (caging: C = body + offset) feeds C like the robot state."""
+    from estimator.filter import EstimatorConfig
+
+    offset = (0.0, 0.0, 0.05)
+    cfg = EstimatorConfig(robot_offsets={"arm": offset})
+    imu_only = EstimatedObserver(obj, seed=3, mode="imu_only")
+    est = ObjectEstimator(obj, replace(imu_only.estimator.cfg, robot_offsets=cfg.robot_offsets))
+    for k in range(0, 3000):
+        t = float(truth.t[k])
+        for s in imu_only.imu.sample(t, truth.y[k]):
+            est.push_imu(s)
+        if k % 8 == 0:
+            c = truth.c[k]
+            est.push_mocap(MocapPose(t=t, body="arm", position=c - np.array(offset),
+                                     quat=np.array([1.0, 0.0, 0.0, 0.0])))
+    st = est.state(3.0)
+    assert est.counters["control_point"] > 300
+    assert np.linalg.norm(st.C - truth.c[3000]) < 0.005
+
+
+def test_known_height_of_c_pins_the_nutation_without_robot_state(obj, truth):
+    """IMU alone, no control-point samples: with the height of C given, the nutation is
+    right; x_D, y_D then come from rolling alone (their drift is not checked here)."""
+    from sim.sensors import scripted_walk
+
+    truth = scripted_walk(obj, 4.0, u_ff=0.0, k_energy=0.0)  # C held: its height is known
+    imu_only = EstimatedObserver(obj, seed=3, mode="imu_only")
+    c_h = float(truth.c[0, 2])
+    est = ObjectEstimator(obj, imu_only.estimator.cfg, c_height=c_h)
+    errs = []
+    for k in range(0, 4000):
+        t = float(truth.t[k])
+        for s in imu_only.imu.sample(t, truth.y[k]):
+            est.push_imu(s)
+        if k % 10 == 0 and t > 1.0:
+            errs.append(est.state(t).q[3] - truth.y[k, 3])
+    assert est.counters["imu"] > 300 and "control_point" not in est.counters
+    assert math.degrees(float(np.sqrt(np.mean(np.square(errs))))) < 0.2
