@@ -15,12 +15,17 @@ The rates move by the DAE (dynamics.dae.accelerations) with the acceleration of 
 state when known (zero otherwise), plus process noise.
 
 Measurements, applied in timestamp order: the IMU gyro (z = R_bi^T E(q) rates + b, E the Euler
-map of dynamics.kinematics: q_dot is never the body rate itself), the IMU's fused orientation,
-the mocap pose of the object, and the horizontal position of C from the robot state (ties x_D,
-y_D to the angles when mocap is absent). A late sample is put back in its place: the filter
-rewinds to the checkpoint before it and re-runs the later samples (`history` seconds are kept).
-Every innovation is gated by its Mahalanobis distance; bad input is counted in `counters` and
-never reaches the filter.
+map of dynamics.kinematics: q_dot is never the body rate itself), the IMU's fused orientation
+(its gravity reference is already in it: the accelerometer is validated but not fused), the
+mocap pose of the object, and the position of C from the robot state (ties x_D, y_D and the
+nutation to the angles when mocap is absent). A late sample is put back in its place: the
+filter rewinds to the checkpoint before it and re-runs the later samples (`history` seconds
+are kept). Every innovation is gated by its Mahalanobis distance; bad input is counted in
+`counters` and never reaches the filter.
+
+filterpy's ExtendedKalmanFilter holds x and P and predicts the covariance; the update is the
+same Joseph-form equations compiled (`_kernels.gated_update`, 3-4x faster than filterpy's
+`update`, which `config.filterpy_update` selects; a test checks that both agree).
 """
 
 from __future__ import annotations
