@@ -165,7 +165,8 @@ class MocapSpec:
     frame_loss: float = 0.10                       # probability a frame is lost
     dropouts: list[tuple[float, float]] = field(default_factory=list)  # (start, end) s
     jump_prob: float = 0.0                         # probability of a marker jump per frame
-    jump_size: float = 0.05                        # m (and jump_size rad of rotation)
+    jump_size: float = 0.05                        # m
+    jump_rot: float = math.radians(5.0)            # rad, with the same jump
     body: str = "object"
     rotation: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # R_bm (w, x, y, z)
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # marker origin in the body frame
@@ -205,9 +206,9 @@ class MocapModel:
                 if s.jump_prob > 0 and self.rng.random() < s.jump_prob:
                     self.jumps += 1
                     d = self.rng.standard_normal(3)
-                    d *= s.jump_size / np.linalg.norm(d)
-                    pos = pos + d
-                    R = R @ K.exp_rot(d / s.jump_size * s.jump_size * 4.0)
+                    d /= np.linalg.norm(d)
+                    pos = pos + s.jump_size * d
+                    R = R @ K.exp_rot(s.jump_rot * d)
                 self.sched.push(t, MocapPose(t=t, body=s.body, position=pos, quat=_quat(R)))
         return self.sched.deliver(t)
 

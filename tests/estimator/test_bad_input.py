@@ -236,3 +236,17 @@ def test_known_height_of_c_pins_the_nutation_without_robot_state(obj, truth):
             errs.append(est.state(t).q[3] - truth.y[k, 3])
     assert est.counters["imu"] > 300 and "control_point" not in est.counters
     assert math.degrees(float(np.sqrt(np.mean(np.square(errs))))) < 0.2
+
+
+def test_marker_jumps_in_a_stream_are_gated_and_the_walk_stays_accurate(obj, truth, helpers):
+    from sim.sensors import MocapSpec
+
+    spec = MocapSpec(jump_prob=0.02)
+    run = helpers["run"](obj, truth, "mocap_only", seed=8, dropout=None, mocap=spec)
+    est = run.obs.estimator
+    jumps = run.obs.mocap.jumps
+    assert jumps > 20
+    assert abs(est.counters["gated_mocap"] - jumps) <= 2
+    e = run.errors(truth, obj)
+    assert math.degrees(helpers["rms"](e["phi"])) < 0.5
+    assert helpers["rms"](e["G"]) < 0.005
