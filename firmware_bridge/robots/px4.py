@@ -73,8 +73,8 @@ class Px4Robot(Robot):
 
     Config keys: connection (required, e.g. "udpin://0.0.0.0:14540"), attachment_offset,
     fence_min, fence_max, max_speed, takeoff_altitude_m, approach_speed, setpoint_rate_hz,
-    vision_rate_hz, mocap_max_age_s, hold_after_s, land_after_s, hold_brake_s, yaw_deg,
-    px4_params, connect_timeout_s, health_timeout_s. Feed the vehicle's mocap pose with
+    vision_rate_hz, mocap_max_age_s, telemetry_rate_hz, hold_after_s, land_after_s,
+    hold_brake_s, yaw_deg, px4_params, connect_timeout_s, health_timeout_s. Feed the mocap with
     push_mocap() (indoors the position estimate, and so arming, depends on it)."""
 
     def __init__(self, robot_id: str, config: Mapping[str, Any]) -> None:
@@ -105,6 +105,7 @@ class Px4Robot(Robot):
         self.px4_params.update(c.get("px4_params", {}))
         self.vision = bool(c.get("vision", True))
         self.mocap_max_age_s = float(c.get("mocap_max_age_s", 0.2))
+        self.telemetry_rate_hz = float(c.get("telemetry_rate_hz", 50.0))
         # runtime
         self._sdk: Any = None
         self._system: Any = None
@@ -176,6 +177,12 @@ class Px4Robot(Robot):
         ):
             self._tasks.append(asyncio.create_task(self._pump(name, gen)))
         self._tasks.append(asyncio.create_task(self._vision_loop()))
+        # the state of the attachment point feeds the world / the planner: ask for 50 Hz
+        for setter in (tel.set_rate_position_velocity_ned, tel.set_rate_attitude_quaternion):
+            try:
+                await self._io(setter(self.telemetry_rate_hz))
+            except Exception as e:  # noqa: BLE001 - PX4 keeps its default rate; not fatal
+                self._statustexts.append(f"telemetry rate not set: {e!r}")
         await self._wait(lambda: "health" in self._tel, self.health_timeout_s,
                          "telemetry (health)")
         h = self._tel["health"]

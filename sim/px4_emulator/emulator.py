@@ -14,6 +14,7 @@ One thread runs the socket and a fixed-step physics loop (default 250 Hz) in rea
 
 from __future__ import annotations
 
+import bisect
 import math
 import select
 import socket
@@ -177,6 +178,9 @@ class Px4Emulator:
         }
         self.vision_error_max_m = 0.0
         self.vision_yaw_error_max = 0.0
+        self.vision_latency_max_s = 0.0
+        self._truth_hist: deque[tuple[float, np.ndarray, float]] = deque(maxlen=500)
+        self._truth_t: deque[float] = deque(maxlen=500)
         self.statustexts: list[str] = []
         self.acks: list[tuple[int, int]] = []
         self._sender_map = self._senders()
@@ -264,6 +268,11 @@ class Px4Emulator:
         if self.model.battery_remaining < float(self.params["BAT_LOW_THR"]):
             return "Low battery"
         return None
+
+    def stream_rate(self, msg_id: int) -> float:
+        """The current rate (Hz) of a telemetry stream (after SET_MESSAGE_INTERVAL)."""
+        with self._lock:
+            return float(self._rates.get(msg_id, 0.0))
 
     def vision_rate(self) -> float:
         """Vision position messages per second over the last second."""
@@ -439,6 +448,8 @@ class Px4Emulator:
                 self.counters["bad_forces"] = self.counters.get("bad_forces", 0) + 1
                 self._log(f"force hook failed: {e!r}")
         m.step(dt)
+        self._truth_hist.append((now, m.position.copy(), m.yaw))
+        self._truth_t.append(now)
 
         # landing detection and auto-disarm
         on_ground = m.on_ground and abs(m.velocity[2]) < 0.05
@@ -529,12 +540,12 @@ class Px4Emulator:
                 self._setpoint(msg, now)
         elif t == "VISION_POSITION_ESTIMATE":
             pos = ned_to_world([msg.x, msg.y, msg.z])
-            self._vision(now, pos, yaw_ned_to_world(msg.yaw))
+            self._vision(now, pos, yaw_ned_to_world(msg.yaw), msg.usec * 1e-6)
         elif t == "ODOMETRY":
             if msg.frame_id in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD):
                 q = quat_ned_to_world(list(msg.q))
                 yaw = quat_to_euler(q)[2]
-                self._vision(now, ned_to_world([msg.x, msg.y, msg.z]), yaw)
+                self._vision(now, ned_to_world([msg.x, msg.y, msg.z]), yaw, msg.time_usec * 1e-6)
         elif t == "PARAM_REQUEST_LIST":
             if self._for_me(msg):
                 for i in range(len(self.params)):
@@ -555,17 +566,26 @@ class Px4Emulator:
         elif t in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_GLOBAL_INT"):
             self.counters["setpoints_rejected"] += 1
 
-    def _vision(self, now: float, pos_world: np.ndarray, yaw_world: float) -> None:
+    def _vision(self, now: float, pos_world: np.ndarray, yaw_world: float,
+                t_sample: float = math.nan) -> None:
+        """A vision pose. When its timestamp is on this machine's monotonic clock (SITL), it is
+        compared with the true pose at that time, so the error shows frame or sign mistakes,
+        not transport latency; otherwise with the current truth."""
         if not (np.all(np.isfinite(pos_world)) and math.isfinite(yaw_world)):
             self.counters["vision_rejected"] = self.counters.get("vision_rejected", 0) + 1
             return
         self.counters["vision"] += 1
         self._vision_times.append(now)
         self._vision_last = (now, pos_world, yaw_world)
-        err = float(np.linalg.norm(pos_world - self.model.position))
+        ref_p, ref_yaw = self.model.position, self.model.yaw
+        h = self._truth_hist
+        if h and h[0][0] <= t_sample <= now + 1e-3:
+            k = min(bisect.bisect_left(self._truth_t, t_sample), len(h) - 1)
+            _, ref_p, ref_yaw = h[k]
+            self.vision_latency_max_s = max(self.vision_latency_max_s, now - t_sample)
+        err = float(np.linalg.norm(pos_world - ref_p))
         self.vision_error_max_m = max(self.vision_error_max_m, err)
-        dyaw = abs(math.atan2(math.sin(yaw_world - self.model.yaw),
-                              math.cos(yaw_world - self.model.yaw)))
+        dyaw = abs(math.atan2(math.sin(yaw_world - ref_yaw), math.cos(yaw_world - ref_yaw)))
         self.vision_yaw_error_max = max(self.vision_yaw_error_max, dyaw)
 
     def _setpoint(self, msg: Any, now: float) -> None:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from firmware_bridge.robot import RobotError, Setpoint, SetpointRejected, create_robot, robot_types
 from sim.px4_emulator import Px4Emulator
@@ -96,14 +97,19 @@ def test_full_flight_with_the_px4_backend(make_emulator, mocap, arun) -> None:
                                               "COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 4}
             for k, v in robot.params_read_back.items():
                 assert emu.params[k] == pytest.approx(v)
+            # it asked for 50 Hz local position and attitude (SET_MESSAGE_INTERVAL)
+            assert emu.stream_rate(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == 50.0
+            assert emu.stream_rate(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION) == 50.0
             c0 = np.array([1.0, 0.5, 1.0])
             await robot.prepare(Setpoint(position=c0))
             snap = emu.snapshot()
             assert snap["mode"] == "OFFBOARD" and snap["armed"]
             assert np.linalg.norm(snap["position"] + offset - c0) < 0.1
-            # vision forwarded at 30-50 Hz, in the right frame (error = mocap latency only)
+            # vision forwarded at 30-50 Hz, in the right frame: against the truth at each
+            # sample's own time the error is millimetres (a frame or sign slip would be metres)
             assert 30 <= emu.vision_rate() <= 50
-            assert emu.vision_error_max_m < 0.1 and emu.vision_yaw_error_max < 0.02
+            assert emu.vision_error_max_m < 0.03 and emu.vision_yaw_error_max < 0.02
+            assert 0 < emu.vision_latency_max_s < 0.5
             n0, t0 = emu.counters["setpoints"], time.monotonic()
             rms = await sine_track(robot, c0, 5.0)
             rate = (emu.counters["setpoints"] - n0) / (time.monotonic() - t0)
