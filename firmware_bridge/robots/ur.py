@@ -71,6 +71,9 @@ BIT_ESTOP = 1 << 7
 BIT_PROGRAM_RUNNING = 1 << 1
 
 
+_KEEP_ALIVE: list[tuple[Any, Any]] = []
+
+
 @dataclass
 class BasePose:
     """The arm base in the world frame: p_world = R p_base + t."""
@@ -166,6 +169,9 @@ class URRobot(Robot):
         self.move_speed = float(c.get("move_speed", 0.25))
         self.move_accel = float(c.get("move_accel", 0.5))
         self.watchdog_hz = float(c.get("watchdog_hz", 10.0))
+        self.servo_smoothing = bool(c.get("servo_smoothing", True))
+        self.servo_speed_frac = float(c.get("servo_speed_frac", 0.9))
+        self.servo_accel = float(c.get("servo_accel", 15.0))
         self.link_timeout_s = float(c.get("link_timeout_s", 0.5))
         self.reconnect_period_s = float(c.get("reconnect_period_s", 1.0))
         self.auto_recover = bool(c.get("auto_recover", True))
@@ -186,6 +192,7 @@ class URRobot(Robot):
         self._sp_t = 0.0
         self._q_sp: np.ndarray | None = None  # joints of the last accepted setpoint
         self._q_cmd: np.ndarray | None = None  # last joints streamed
+        self._qd_cmd = np.zeros(6)  # and their rate
         self._streaming = False
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -193,7 +200,7 @@ class URRobot(Robot):
         self.counters: dict[str, int] = {
             "setpoints": 0, "rejected": 0, "stale_holds": 0, "servo_cmds": 0,
             "servo_failures": 0, "protective_stops": 0, "recoveries": 0, "reconnects": 0,
-            "link_losses": 0,
+            "link_losses": 0, "servo_limited": 0, "script_restarts": 0,
         }
         self.last_rejection = ""
         self.events: list[tuple[float, str]] = []
@@ -332,7 +339,8 @@ class URRobot(Robot):
     async def send(self, sp: Setpoint) -> None:
         if self._c is None:
             raise RobotError(f"{self.robot_id}: not connected; call connect() first")
-        if self.mode in ("protective-stop", "emergency-stop", "link-lost", "recovering"):
+        if self.mode in ("protective-stop", "emergency-stop", "link-lost", "recovering",
+                         "restarting"):
             self._reject(f"arm not available ({self.mode})")
         q = self.check_setpoint(sp)
         with self._lock:
@@ -359,6 +367,7 @@ class URRobot(Robot):
         with self._lock:
             self._streaming = False
             self._sp = None
+            self.mode = "finishing"  # the script is ended on purpose: no restart
         if self._c is None:
             return
 
@@ -419,9 +428,12 @@ class URRobot(Robot):
         return bool(await self._blocking(self._recover))
 
     async def close(self) -> None:
+        if self._r is None and self._c is None:
+            return
         self._stop.set()
         for th in self._threads:
-            await self._blocking(th.join, 2.0)
+            await self._blocking(th.join, 10.0)
+        alive = [th.name for th in self._threads if th.is_alive()]
         self._threads.clear()
 
         def shut() -> None:
@@ -431,8 +443,13 @@ class URRobot(Robot):
                         iface.disconnect()
 
         await self._blocking(shut)
+        # ur_rtde objects must not be destroyed while a thread may still use them (their
+        # destructors join C++ threads): keep them referenced if one of ours is still alive
+        _KEEP_ALIVE.append((self._r, self._c)) if alive else None
         self._r = self._c = None
         self.mode = "disconnected"
+        if alive:
+            self._event(f"threads still running at close: {alive}")
 
     # ------------------------------------------------------------------ threads
     def _safety_text(self, bits: int | None = None) -> str:
@@ -511,6 +528,8 @@ class URRobot(Robot):
             self.counters["servo_failures"] += 1
             self._servo_stop(f"extrapolated target left the workspace: {e}")
             return
+        if self.servo_smoothing:
+            q = self._smooth(q, period)
         try:
             with self._io_lock:
                 if self.servo_mode == "servoj":
@@ -522,10 +541,29 @@ class URRobot(Robot):
             ok = False
             self._event(f"servo command failed: {e}")
         if ok:
+            self._qd_cmd = (q - self._q_cmd) / period if self._q_cmd is not None else np.zeros(6)
             self._q_cmd = q
             self.counters["servo_cmds"] += 1
         else:
             self.counters["servo_failures"] += 1
+
+    def _smooth(self, q_des: np.ndarray, step: float) -> np.ndarray:
+        """Never stream what the arm cannot follow: the joint target moves at most at
+        `servo_speed_frac` of each joint's speed limit and changes its rate by at most
+        `servo_accel` rad/s^2. Inactive in normal tracking; after a stall of this thread (a
+        late setpoint, a loaded machine) it turns a jump into a ramp instead of a stop."""
+        if self._q_cmd is None:
+            q_prev = np.asarray(self._r.getActualQ()) if self._r is not None else q_des
+            v_prev = np.zeros(6)
+        else:
+            q_prev, v_prev = self._q_cmd, self._qd_cmd
+        vmax = self.servo_speed_frac * np.asarray(self.model.qd_max)
+        v = np.clip((q_des - q_prev) / step, -vmax, vmax)
+        dv = self.servo_accel * step
+        v = np.clip(v, v_prev - dv, v_prev + dv)
+        if np.any(np.abs(q_prev + v * step - q_des) > 1e-9):
+            self.counters["servo_limited"] += 1
+        return q_prev + v * step
 
     def _supervise(self) -> None:
         """Watch safety, link and program; recover a protective stop, reconnect a lost link."""
@@ -586,6 +624,20 @@ class URRobot(Robot):
             if self.mode == "emergency-stop":
                 self.mode = "hold"
                 self._event("emergency stop released")
+            try:
+                running = bool(int(r.getRobotStatus()) & BIT_PROGRAM_RUNNING)
+            except RuntimeError:
+                running = True
+            if not running and self.mode in ("ready", "servo", "hold"):
+                # our control script ended under us (the controller's RTDE watchdog, a
+                # dashboard stop): hold, then a fresh script
+                with self._lock:
+                    self._streaming = False
+                    self._sp = None
+                self.counters["script_restarts"] += 1
+                self.mode = "restarting"
+                self._event("control script not running: restarting it")
+                self._restart_script()
 
     def _recover(self) -> bool:
         """close safety popup, unlock protective stop (retried: a UR allows it only 5 s after
@@ -625,7 +677,25 @@ class URRobot(Robot):
         self._event(f"protective stop recovered (script re-uploaded: {ok})")
         return True
 
+    def _restart_script(self) -> bool:
+        try:
+            with self._io_lock:
+                self._c.reuploadScript()
+            deadline = time.monotonic() + 5.0
+            while not self._c.isProgramRunning() and time.monotonic() < deadline:
+                time.sleep(0.02)
+            self._configure_program()
+        except (RuntimeError, RobotError) as e:
+            self._event(f"control script restart failed: {e}")
+            self.mode = "hold"  # retried by the next supervisor pass
+            return False
+        self.mode = "hold"
+        self._event("control script restarted")
+        return True
+
     def _reconnect(self) -> None:
+        if self._stop.is_set():
+            return
         try:
             if not self._r.isConnected() or time.monotonic() - self._last_ts_change > 0.5:
                 self._r.reconnect()

@@ -4,8 +4,9 @@ Motions follow URScript's semantics closely enough for ur_rtde: movej/movel are 
 trapezoidal profile clamped to the joint speed limits (like the controller's planner), servoj /
 servol track a streamed target with a critically damped second-order servo (lookahead = its time
 constant, gain scales the stiffness), speedj/speedl ramp to a velocity at the given acceleration,
-stop decelerates. Streamed motion is not clamped: a target that needs more than a joint's speed
-or acceleration limit, or one past a joint limit, trips a protective stop, as on a real arm.
+stop decelerates. Servo motion saturates at the joint acceleration limit (the drives' torque);
+a streamed target that needs more than a joint's speed limit, or one past a joint position
+limit, trips a protective stop, as on a real arm.
 """
 
 from __future__ import annotations
@@ -268,6 +269,9 @@ class ArmSim:
                 m.history = m.history[-1:]
             w = 1.0 / m.lookahead * math.sqrt(m.gain / 300.0)
             qdd = w * w * (m.target_q - self.q) + 2.0 * w * (m.target_qd - self.qd)
+            # the joint drives saturate at the acceleration limit (torque); a target that
+            # keeps pulling then runs into the joint speed limit: a protective stop
+            qdd = np.clip(qdd, -self.model.qdd_max, self.model.qdd_max)
             self.qd = self.qd + qdd * dt
             self.q = self.q + self.qd * dt
         elif m.kind in ("speedj", "speedl"):
@@ -312,7 +316,9 @@ class ArmSim:
                 f"joint speed limit: joint {i} at {abs(self.qd[i]):.2f} rad/s > "
                 f"{self.qd_max[i]:.2f} rad/s"
             )
-        if np.max(np.abs(self.qdd)) > self.model.qdd_max and self.motion.kind != "stop":
+        if np.max(np.abs(self.qdd)) > 1.5 * self.model.qdd_max and self.motion.kind != "stop":
+            # only a joint-space jump gets here (movej/movel/speed motions are planned within
+            # the limit, servo motion saturates at it)
             i = int(np.argmax(np.abs(self.qdd)))
             return (
                 f"joint acceleration limit: joint {i} at {abs(self.qdd[i]):.1f} rad/s^2 > "

@@ -15,7 +15,18 @@ import numpy as np
 
 
 def _serve(conn: Any, kwargs: dict[str, Any]) -> None:
+    import os
+
     from sim.ur_emulator.controller import URControllerEmulator
+
+    nice = int(kwargs.pop("nice", 0))
+    if nice:
+        # it stands in for a hard real-time controller: ur_rtde reconnects (and restarts its
+        # script) after ~40 ms without data, so on a loaded machine it may run a little ahead
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
 
     try:
         emu = URControllerEmulator(**kwargs).start()

@@ -74,6 +74,7 @@ def start_emulator(ur_lock: None) -> Iterator[Callable[..., EmulatorProcess]]:
         if why:
             pytest.skip(why)
         kwargs.setdefault("unlock_delay_s", 0.5)
+        kwargs.setdefault("nice", -5)  # a controller is real-time; the test machine is shared
         emu = EmulatorProcess(host=host, **kwargs).start()
         started.append(emu)
         return emu

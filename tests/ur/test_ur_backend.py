@@ -27,7 +27,7 @@ def config(**extra: Any) -> dict[str, Any]:
     cfg: dict[str, Any] = {
         "host": HOST, "model": "ur10", "base_position": [1.0, -0.5, 0.2], "base_yaw_deg": 90.0,
         # generous staleness limits: the test machine is shared and this loop may stall
-        "tcp": TCP, "tcp_orientation": DOWN, "setpoint_timeout_s": 0.5,
+        "tcp": TCP, "tcp_orientation": DOWN, "setpoint_timeout_s": 0.5, "watchdog_hz": 2.0,
     }
     cfg.update(extra)
     return cfg
@@ -54,9 +54,27 @@ def test_world_base_conversions_are_inverse_and_calibrated() -> None:
         URRobot("arm", {"lookahead_s": 0.5})
 
 
-async def _start(emulator: Any, **extra: Any) -> tuple[URRobot, np.ndarray]:
-    rb = create_robot("ur", "arm1", config(**extra))
+OPEN: list[URRobot] = []
+
+
+@pytest.fixture(autouse=True)
+def _close_robots() -> Any:
+    """Close every robot a test opened, even when it failed (their threads use ur_rtde)."""
+    yield
+    while OPEN:
+        rb = OPEN.pop()
+        asyncio.run(rb.close())
+
+
+def make(robot_id: str, cfg: dict[str, Any]) -> URRobot:
+    rb = create_robot("ur", robot_id, cfg)
     assert isinstance(rb, URRobot)
+    OPEN.append(rb)
+    return rb
+
+
+async def _start(emulator: Any, **extra: Any) -> tuple[URRobot, np.ndarray]:
+    rb = make("arm1", config(**extra))
     await rb.connect()
     st = await rb.state()
     start = st.position + np.array([0.0, 0.05, -0.15])
@@ -236,10 +254,10 @@ def test_two_arms_move_together(start_emulator) -> None:
     emu2 = start_emulator("127.0.0.2")
 
     async def run() -> None:
-        a = create_robot("ur", "left", config(host="127.0.0.1", base_position=[0.0, 0.0, 0.0],
-                                                base_yaw_deg=0.0))
-        b = create_robot("ur", "right", config(host="127.0.0.2", base_position=[2.0, 0.0, 0.0],
-                                                 base_yaw_deg=180.0))
+        a = make("left", config(host="127.0.0.1", base_position=[0.0, 0.0, 0.0],
+                                base_yaw_deg=0.0))
+        b = make("right", config(host="127.0.0.2", base_position=[2.0, 0.0, 0.0],
+                                 base_yaw_deg=180.0))
         await asyncio.gather(a.connect(), b.connect())
         sa, sb = await asyncio.gather(a.state(), b.state())
         pa, pb = sa.position + [0.0, 0.0, -0.1], sb.position + [0.0, 0.0, -0.1]
@@ -267,7 +285,8 @@ def test_two_arms_move_together(start_emulator) -> None:
         lag_a, rms_a = lag_fit(np.array(ta[n:]), np.array(da[n:]), disp)
         lag_b, rms_b = lag_fit(np.array(tb[n:]), np.array(db[n:]), disp)
         assert np.max(np.abs(np.array(da)[:, 1])) > 0.03 < np.max(np.abs(np.array(db)[:, 1]))
-        assert rms_a < 0.006 and rms_b < 0.006, (rms_a, rms_b, a.events, b.events)
+        assert rms_a < 0.006 and rms_b < 0.006, (rms_a, rms_b, a.events, b.events,
+                                                 emu1.get("events"), emu2.get("events"))
         assert abs(lag_a - lag_b) <= 0.03, (lag_a, lag_b)  # in step, not one after the other
         await asyncio.gather(a.finish(), b.finish())
         await asyncio.gather(a.close(), b.close())

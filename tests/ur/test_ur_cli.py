@@ -31,7 +31,7 @@ def test_emulate_ur_serves_ur_rtde_and_reports_on_exit(
         c = rtde_control.RTDEControlInterface("127.0.0.1")
         q = r.getActualQ()
         q[0] += 0.2
-        assert c.moveJ(q, 1.0, 1.4)
+        assert c.moveJ(q, 1.0, 1.4), c.isProgramRunning()
         assert abs(r.getActualQ()[0] - q[0]) < 1e-9
         c.stopScript()
         c.disconnect()

@@ -92,7 +92,7 @@ def test_movej_moves_and_says_done_only_when_the_motion_is(emulator) -> None:
     th = threading.Thread(target=_sample, args=(r, "getActualQ", stop, samples))
     th.start()
     t0 = time.monotonic()
-    assert c.moveJ(list(target), 1.0, 1.4)
+    assert c.moveJ(list(target), 1.0, 1.4), emulator.get("events")
     elapsed = time.monotonic() - t0
     stop.set()
     th.join()
@@ -141,7 +141,7 @@ def test_servoj_and_servol_follow_a_500hz_stream(emulator) -> None:
         t = c.initPeriod()
         q = q0.copy()
         q[0] += 0.2 * k / 499
-        assert c.servoJ(list(q), 0.5, 0.5, 0.002, 0.05, 500)
+        assert c.servoJ(list(q), 0.5, 0.5, 0.002, 0.05, 500), emulator.get("events")
         if k > 100:
             lags.append(q[0] - r.getActualQ()[0])
         c.waitPeriod(t)
@@ -167,7 +167,8 @@ def test_speedl_and_speedj_reach_the_commanded_speed_and_stop(emulator) -> None:
     r = rtde_receive.RTDEReceiveInterface(HOST)
     c = rtde_control.RTDEControlInterface(HOST)
     assert c.speedL([0.0, 0.0, 0.05, 0.0, 0.0, 0.0], 0.5, 0.0)
-    time.sleep(0.5)
+    assert wait_until(lambda: abs(r.getActualTCPSpeed()[2] - 0.05) < 1e-4, 2.0), (
+        r.getActualTCPSpeed(), emulator.get("events"), emulator.get("command_log"))
     np.testing.assert_allclose(r.getActualTCPSpeed()[:3], [0.0, 0.0, 0.05], atol=1e-3)
     z0, t0 = r.getActualTCPPose()[2], r.getTimestamp()
     time.sleep(0.3)
@@ -175,7 +176,7 @@ def test_speedl_and_speedj_reach_the_commanded_speed_and_stop(emulator) -> None:
     assert c.speedStop()
     assert np.linalg.norm(r.getActualTCPSpeed()) < 1e-9
     assert c.speedJ([0.3, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0, 0.0)
-    time.sleep(0.6)
+    assert wait_until(lambda: abs(r.getActualQd()[0] - 0.3) < 1e-6, 2.0)
     assert r.getActualQd()[0] == pytest.approx(0.3, abs=1e-6)
     assert c.speedStop()
     assert abs(r.getActualQd()[0]) < 1e-9
