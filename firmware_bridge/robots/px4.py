@@ -113,6 +113,7 @@ class Px4Robot(Robot):
         self._tasks: list[asyncio.Task[Any]] = []
         self._inflight: set[asyncio.Future[Any]] = set()
         self._finisher: asyncio.Task[None] | None = None
+        self._connected = False
         self._acc = np.zeros(3)
         self._acc_prev: tuple[float, np.ndarray] | None = None
         self._tel: dict[str, Any] = {}
@@ -156,6 +157,9 @@ class Px4Robot(Robot):
                              f"within {self.connect_timeout_s:.0f} s (is the vehicle or the "
                              "emulator running and sending to this port?)")
         self._system = system
+        # is_connected_state() only reports changes: read the current state first
+        self._connected = bool(await system.is_connected())
+        self._tasks.append(asyncio.create_task(self._pump_connection(system)))
         # Plugin objects must stay referenced: a collected OffboardAsync stops its stream.
         self._plugins = {
             "action": ActionAsync(system), "telemetry": TelemetryAsync(system),
@@ -226,6 +230,17 @@ class Px4Robot(Robot):
         self._inflight.add(task)
         task.add_done_callback(self._inflight.discard)
         return asyncio.shield(task)
+
+    async def _pump_connection(self, system: Any) -> None:
+        try:
+            async for c in system.is_connected_state():
+                self._connected = bool(c)
+                if not c:
+                    self._statustexts.append("MAVSDK: link to the vehicle lost")
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:  # noqa: BLE001 - then only the telemetry age tells the link
+            self._statustexts.append(f"connection state stream ended: {e!r}")
 
     async def _pump(self, name: str, gen: Any) -> None:
         try:
@@ -543,7 +558,7 @@ class Px4Robot(Robot):
     # ---- state -------------------------------------------------------------------------------
     def link_ok(self) -> bool:
         t = self._tel_t.get("pv")
-        connected = bool(self._system is not None and self._system._system.is_connected())
+        connected = self._connected
         return connected and t is not None and time.monotonic() - t < 1.0
 
     async def state(self) -> RobotState:
