@@ -37,7 +37,7 @@ class ServiceBase:
 
     kind = ""
     tick_hz = 100.0
-    bus_mode = "client"
+    bus_mode: str | None = None  # None: the deployment's [bus] mode
 
     def __init__(self, dep: Deployment, svc: Service) -> None:
         self.dep = dep

@@ -61,7 +61,7 @@ def open_session(cfg: BusConfig, timeout: float = 10.0) -> zenoh.Session:
         try:
             return zenoh.open(cfg.zenoh_config())
         except zenoh.ZError as e:
-            if cfg.mode != "client" or time.monotonic() > deadline:
+            if cfg.mode == "router" or time.monotonic() > deadline:
                 raise ConnectionError(
                     f"cannot open a zenoh {cfg.mode} session on {cfg.connect or cfg.listen}: {e}"
                 ) from None

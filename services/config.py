@@ -43,7 +43,12 @@ class DeploymentSection(_S):
 
 
 class BusSection(_S):
+    """router: the router's endpoint; mode: how the services join (client: every message via
+    the router; peer: they find each other through the router (gossip) and then talk directly,
+    one hop less per arrow, listening on 127.0.0.1 only)."""
+
     router: str = DEFAULT_ROUTER
+    mode: str = "client"
 
 
 class RouterParams(_S):
@@ -156,9 +161,12 @@ class Deployment:
     def router(self) -> str:
         return os.environ.get("RW_ROUTER") or self.bus_section.router
 
-    def bus(self, mode: str = "client") -> BusConfig:
+    def bus(self, mode: str | None = None) -> BusConfig:
+        mode = mode or self.bus_section.mode
         if mode == "router":
             return BusConfig(mode="router", connect=[], listen=[self.router])
+        if mode == "peer":
+            return BusConfig(mode="peer", connect=[self.router], listen=["tcp/127.0.0.1:0"])
         return BusConfig(mode=mode, connect=[self.router])
 
     @property
@@ -231,6 +239,8 @@ def load_deployment(path: str | Path) -> Deployment:
                           "deployment, bus, gait, services")
     dep = _convert(raw.get("deployment", {}), DeploymentSection, f"{path}: deployment")
     bus = _convert(raw.get("bus", {}), BusSection, f"{path}: bus")
+    if bus.mode not in ("client", "peer"):
+        raise ConfigError(f"{path}: bus.mode must be client or peer, got '{bus.mode}'")
     if not bus.router.startswith("tcp/"):
         raise ConfigError(f"{path}: bus.router must be an explicit tcp/HOST:PORT endpoint, "
                           f"got '{bus.router}'")
