@@ -186,6 +186,7 @@ class Gait:
         self._pending: tuple | None = None
         self._gpos: list[np.ndarray] = []
         self._bias = 0.0
+        self._hold_after: int | None = None
         self._kick_side = 1
         self._heading = math.nan
         self._desired: float | None = None
@@ -312,7 +313,7 @@ class Gait:
             return  # staleness is judged in sample() from the last valid state
         q = np.asarray(state.q, float)
         qd = np.asarray(state.qd, float)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+        if not math.isfinite(float(q.sum()) + float(qd.sum())):  # any NaN or inf
             return
         self.state = state
         c = np.asarray(state.C, float)
@@ -449,6 +450,14 @@ class Gait:
                 u = min(u, max(gap, 0.0) / self.energy.kappa)
             self._gpos = (self._gpos + [self._guidance_position(st)])[-10:]
             self._update_bias()
+            if (phase == "WALK" and self.heading_ctl.guidance is None
+                    and self._hold_after is not None and self.walk_steps >= self._hold_after
+                    and len(self._gpos) >= 9):
+                d = self._gpos[-1] - self._gpos[-9]
+                pos = self._gpos[-1]
+                self.heading_ctl.set(Guidance("heading", heading=math.atan2(d[1], d[0]),
+                                              origin=(float(pos[0]), float(pos[1]))))
+                self._hold_after = None
             if phase == "WALK":
                 pos = self._guidance_position(st)
                 self._desired = self.heading_ctl.desired_heading(pos)
@@ -682,10 +691,9 @@ class Gait:
                 centre = (pos[0] - d * r * math.sin(h), pos[1] + d * r * math.cos(h))
                 self.heading_ctl.set(Guidance("circle", target=centre, radius=r, direction=d))
         elif self.heading_ctl.guidance is None:
-            pos = self._guidance_position(st)
-            h = self._travel_heading() if math.isfinite(self._heading) else self._lean_heading()
-            self.heading_ctl.set(Guidance("heading", heading=h,
-                                          origin=(float(pos[0]), float(pos[1]))))
+            # hold the heading the object walks off in, once eight WALK steps show it (the
+            # WALK tilts may send it another way than the swing-up did)
+            self._hold_after = self.walk_steps + 8
 
 
 def heading_error(desired: float, heading: float) -> float:

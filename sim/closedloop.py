@@ -246,7 +246,7 @@ class ClosedLoopSim:
         dae.rk4_run(self.y, self.p, refs, np.zeros(3), self.c_spin, dt, np.empty((0, 10)),
                     np.empty((0, 4)))
         self.t += n * dt
-        if not np.all(np.isfinite(self.y)):
+        if not math.isfinite(float(self.y.sum())):
             self.fell = True
             self.fall_reason = "DAE state not finite"
         elif abs(self.y[4]) > math.radians(85) or not 0.0 < self.y[3] < math.radians(80):
