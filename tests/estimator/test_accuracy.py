@@ -44,6 +44,10 @@ def test_each_sensor_alone_works(runs, truth, obj):
     assert DEG(rms(mo["phidot"])) <= 4.0
     assert rms(mo["G"]) <= 0.005
     assert rms(mo["E"]) / float(np.mean(mo["E_true"])) <= 0.08
+    # through the 0.5 s dropout with no IMU, G moves by rolling on the model alone
+    d = runs["mocap_only"].errors(truth, obj, DROPOUT[0], DROPOUT[1] + 0.01)
+    assert float(d["G"].max()) <= 0.03
+    assert DEG(float(np.abs(d["phi"]).max())) <= 3.0
     # no mocap in the IMU-only run and no IMU in the mocap-only run
     assert "mocap" not in runs["imu_only"].obs.estimator.counters
     assert "imu" not in runs["mocap_only"].obs.estimator.counters
