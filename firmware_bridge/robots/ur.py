@@ -626,9 +626,10 @@ class URRobot(Robot):
                 self._event("emergency stop released")
             try:
                 running = bool(int(r.getRobotStatus()) & BIT_PROGRAM_RUNNING)
+                powered = int(r.getRobotMode()) == 7  # RUNNING: powered, brakes released
             except RuntimeError:
-                running = True
-            if not running and self.mode in ("ready", "servo", "hold"):
+                running, powered = True, False
+            if not running and powered and self.mode in ("ready", "servo", "hold"):
                 # our control script ended under us (the controller's RTDE watchdog, a
                 # dashboard stop): hold, then a fresh script
                 with self._lock:

@@ -58,8 +58,9 @@ OPEN: list[URRobot] = []
 
 
 @pytest.fixture(autouse=True)
-def _close_robots() -> Any:
-    """Close every robot a test opened, even when it failed (their threads use ur_rtde)."""
+def _close_robots(start_emulator: Any) -> Any:
+    """Close every robot a test opened, even when it failed (their threads use ur_rtde), and
+    before the emulators stop (this fixture depends on theirs, so it is torn down first)."""
     yield
     while OPEN:
         rb = OPEN.pop()
@@ -78,7 +79,10 @@ async def _start(emulator: Any, **extra: Any) -> tuple[URRobot, np.ndarray]:
     await rb.connect()
     st = await rb.state()
     start = st.position + np.array([0.0, 0.05, -0.15])
-    await rb.prepare(Setpoint(position=start))
+    try:
+        await rb.prepare(Setpoint(position=start))
+    except RobotError as e:
+        raise AssertionError((str(e), rb.events, emulator.get("events"))) from e
     return rb, start
 
 
@@ -218,6 +222,27 @@ def test_protective_stop_is_detected_and_recovered_through_the_dashboard(emulato
         here = (await rb.state()).position
         lag, rms = await _stream(rb, here, 1.0, amp=0.02)
         assert rms < 0.006 and lag < 0.2, (lag, rms)
+        await rb.finish()
+        await rb.close()
+
+    asyncio.run(run())
+
+
+def test_emergency_stop_is_detected_and_left_to_a_person(emulator) -> None:
+    async def run() -> None:
+        rb, start = await _start(emulator)
+        await _stream(rb, start, 0.4)
+        emulator.call("emergency_stop")
+        assert await wait_for(lambda: rb.mode == "emergency-stop", 2.0)
+        st = await rb.state()
+        assert not st.ok and st.extras["safety"] == "emergency stop"
+        with pytest.raises(SetpointRejected, match="emergency-stop"):
+            await rb.send(Setpoint(position=start))
+        await asyncio.sleep(0.5)
+        assert rb.counters["recoveries"] == 0  # never cleared by the backend
+        assert "unlock protective stop" not in emulator.get("dashboard_log")
+        emulator.call("release_emergency_stop")
+        assert await wait_for(lambda: rb.mode != "emergency-stop", 2.0)
         await rb.finish()
         await rb.close()
 
