@@ -292,7 +292,9 @@ class ObjectEstimator:
                 ck = _Ckpt(self._t, self.ekf.x, self.ekf.P, self._a_c, self._t_meas)
         x, P = ck.x.copy(), ck.P.copy()
         if t > ck.t:
-            x, P = K.propagate_cov(x, P, self._Q(ck.a_c), self.p, ck.a_c, self.cfg.c_spin, t - ck.t,
+            # a state long after the last sample is stale anyway: predict at most 1 s
+            dt = min(t - ck.t, 1.0)
+            x, P = K.propagate_cov(x, P, self._Q(ck.a_c), self.p, ck.a_c, self.cfg.c_spin, dt,
                                    2.0 * self.cfg.max_substep)
         st = self._object_state(t, x, P, valid=(t - ck.t_meas) <= self.cfg.stale_after)
         if t > self._t_state:

@@ -131,3 +131,17 @@ def test_compiled_update_equals_filterpys(obj, truth):
     assert np.allclose(sa.q, sb.q, atol=1e-9) and np.allclose(sa.qd, sb.qd, atol=1e-8)
     assert np.allclose(a.ekf.P, b.ekf.P, rtol=1e-6, atol=1e-12)
     assert a.counters == b.counters
+
+
+def test_silence_makes_the_state_stale_and_it_recovers(obj, truth):
+    samples, obs = _measured(obj, truth, 4.0)
+    est = ObjectEstimator(obj, obs.estimator.cfg)
+    _feed(est, [s for s in samples if s.t < 2.0])
+    assert est.state(2.0).valid
+    stale = est.state(2.0 + est.cfg.stale_after + 0.1)
+    assert not stale.valid and np.all(np.isfinite(stale.q))
+    _feed(est, [s for s in samples if s.t >= 2.8])
+    st = est.state(4.0)
+    assert st.valid
+    assert abs(st.q[4] - truth.y[4000, 4]) < math.radians(0.3)
+    assert abs(st.qd[4] - truth.y[4000, 9]) < math.radians(3.0)
