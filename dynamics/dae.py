@@ -33,8 +33,12 @@ constraint_terms = _jit(gen.constraint_terms)
 points = _jit(gen.points)
 jacobians = _jit(gen.jacobians)
 energy_terms = _jit(gen.energy)
-pm_angle = _jit(gen.pm_angle)
-pm_rate = _jit(gen.pm_rate)
+# the parts of one step are inlined into `_step` at numba's IR level: calls would pass the
+# tuples through memory and break the dependency chains the CPU can overlap; `_step` itself is
+# a plain function so it compiles once for rk4_run and rk4_batch
+_inline = nb.njit(cache=True, fastmath=False, nogil=True, inline="always")
+pm_angle = _inline(gen.pm_angle)
+pm_rate = _inline(gen.pm_rate)
 
 
 # The compiled path works on scalars and tuples (no scratch arrays, so values stay in registers)
@@ -44,7 +48,7 @@ pm_rate = _jit(gen.pm_rate)
 # of the next one (the projection changes neither angle).
 
 
-@_jit
+@_inline
 def _geometry(q2, q3, q4, p):
     """(trig, pm_angle terms) at the angles q2, q3, q4 = psi, theta, phi."""
     tr = (math.sin(q2), math.cos(q2), math.sin(q3), math.cos(q3), math.sin(q4), math.cos(q4))
@@ -52,7 +56,7 @@ def _geometry(q2, q3, q4, p):
     return tr, at
 
 
-@_jit
+@_inline
 def _solve(tr, at, x0, x1, v0, v1, v2, v3, v4, p, ref, fext, c_spin, alpha):
     """(q_ddot, lam) as two tuples from the geometry of the angles, the position of D and
     q_dot (see the module docstring)."""
@@ -143,7 +147,7 @@ def _solve(tr, at, x0, x1, v0, v1, v2, v3, v4, p, ref, fext, c_spin, alpha):
     return qdd, (l0, l1, r0 - l0, r1 - l1)
 
 
-@_jit
+@_inline
 def _project_t(y, at, ref):
     """y (10-tuple) put back on the constraints exactly: x_D, y_D so that C is at the reference
     (they enter C with unit coefficients), and the least-norm correction of q_dot onto the
@@ -206,7 +210,7 @@ def _project_t(y, at, ref):
             v4 - (g04 * w0 + g14 * w1 + d02 * w2 + d12 * w3))
 
 
-@_jit
+@_inline
 def _deriv(y, tr, at, p, ref, fext, c_spin, alpha):
     """(dy/dt, lam) for the 10-tuple y whose angles have the geometry (tr, at)."""
     qdd, lam = _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], p, ref, fext, c_spin,
@@ -214,7 +218,7 @@ def _deriv(y, tr, at, p, ref, fext, c_spin, alpha):
     return (y[5], y[6], y[7], y[8], y[9], qdd[0], qdd[1], qdd[2], qdd[3], qdd[4]), lam
 
 
-@_jit
+@_inline
 def _axpy(y, k, h):
     """y + h k for 10-tuples."""
     return (y[0] + h * k[0], y[1] + h * k[1], y[2] + h * k[2], y[3] + h * k[3], y[4] + h * k[4],
@@ -250,7 +254,26 @@ def _step(y, tr, at, p, r0, rh, r1, fext, c_spin, dt):
     return _project_t(yn, at, r1), lam, tr, at
 
 
-@_jit
+@_inline
+def _t6(a):
+    """The first 6 entries of an array as a tuple (parameters and C references are passed on
+    as tuples: no views, no reference counting in the step)."""
+    return (a[0], a[1], a[2], a[3], a[4], a[5])
+
+
+@_inline
+def _t3(a):
+    return (a[0], a[1], a[2])
+
+
+@_inline
+def _ref(refs, k, j):
+    """refs[k, j] as a 6-tuple."""
+    return (refs[k, j, 0], refs[k, j, 1], refs[k, j, 2], refs[k, j, 3], refs[k, j, 4],
+            refs[k, j, 5])
+
+
+@_inline
 def _load(y):
     return (y[0], y[1], y[2], y[3], y[4], y[5], y[6], y[7], y[8], y[9])
 
@@ -265,8 +288,10 @@ def _store(y, t):
 def _accel(y, p, ref, fext, c_spin, alpha, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G):
     """`accelerations` into qdd and lam (the other scratch arrays are left untouched; the
     signature is kept for the callers that pass `_scratch()`)."""
-    tr, at = _geometry(y[2], y[3], y[4], p)
-    a, b = _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], p, ref, fext, c_spin, alpha)
+    pt = _t6(p)
+    tr, at = _geometry(y[2], y[3], y[4], pt)
+    a, b = _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], pt, _t6(ref), _t3(fext),
+                  c_spin, alpha)
     for i in range(5):
         qdd[i] = a[i]
     for i in range(4):
@@ -283,8 +308,10 @@ def _scratch():
 @_jit
 def accelerations(y, p, ref, fext, c_spin, alpha):
     """(q_ddot, lam) at state y for the C reference `ref` (see module docstring)."""
-    tr, at = _geometry(y[2], y[3], y[4], p)
-    a, b = _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], p, ref, fext, c_spin, alpha)
+    pt = _t6(p)
+    tr, at = _geometry(y[2], y[3], y[4], pt)
+    a, b = _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], pt, _t6(ref), _t3(fext),
+                  c_spin, alpha)
     qdd = np.empty(5)
     lam = np.empty(4)
     for i in range(5):
@@ -298,8 +325,8 @@ def accelerations(y, p, ref, fext, c_spin, alpha):
 def project(y, p, ref):
     """Put y (10-array) back on the constraints exactly, in place: C's horizontal position and
     the velocity rows (least-norm correction of q_dot)."""
-    tr, at = _geometry(y[2], y[3], y[4], p)
-    _store(y, _project_t(_load(y), at, ref))
+    tr, at = _geometry(y[2], y[3], y[4], _t6(p))
+    _store(y, _project_t(_load(y), at, _t6(ref)))
 
 
 @_jit
@@ -312,10 +339,12 @@ def rk4_run(y, p, refs, fext, c_spin, dt, traj, lam_out):
     rec = traj.shape[0] > 0
     reclam = lam_out.shape[0] > 0
     yt = _load(y)
-    tr, at = _geometry(yt[2], yt[3], yt[4], p)
+    pt = _t6(p)
+    ft = _t3(fext)
+    tr, at = _geometry(yt[2], yt[3], yt[4], pt)
     for k in range(refs.shape[0]):
-        yt, lam, tr, at = _step(yt, tr, at, p, refs[k, 0], refs[k, 1], refs[k, 2], fext, c_spin,
-                                dt)
+        yt, lam, tr, at = _step(yt, tr, at, pt, _ref(refs, k, 0), _ref(refs, k, 1),
+                                _ref(refs, k, 2), ft, c_spin, dt)
         if reclam:
             for i in range(4):
                 lam_out[k, i] = lam[i]
@@ -325,20 +354,26 @@ def rk4_run(y, p, refs, fext, c_spin, dt, traj, lam_out):
     _store(y, yt)
 
 
+@_jit
+def _run_held(y, p, r, fext, c_spin, dt, n_steps):
+    """n_steps of `_step` in place on y with C held at r (one object of `rk4_batch`; a plain
+    function so the parallel loop does not see the inlined tuples)."""
+    yt = _load(y)
+    pt = _t6(p)
+    rt = _t6(r)
+    ft = _t3(fext)
+    tr, at = _geometry(yt[2], yt[3], yt[4], pt)
+    for _ in range(n_steps):
+        yt, lam, tr, at = _step(yt, tr, at, pt, rt, rt, rt, ft, c_spin, dt)
+    _store(y, yt)
+
+
 @nb.njit(cache=True, parallel=True, nogil=True)
 def rk4_batch(Y, P, refs, c_spin, dt, n_steps):
     """N objects stepped together (prange over objects), each with C held at refs[i]."""
     fext = np.zeros(3)
     for i in nb.prange(Y.shape[0]):
-        y = Y[i]
-        p = P[i]
-        r = refs[i]
-        cs = c_spin[i]
-        yt = _load(y)
-        tr, at = _geometry(yt[2], yt[3], yt[4], p)
-        for _ in range(n_steps):
-            yt, lam, tr, at = _step(yt, tr, at, p, r, r, r, fext, cs, dt)
-        _store(y, yt)
+        _run_held(Y[i], P[i], refs[i], fext, c_spin[i], dt, n_steps)
 
 
 @_jit
@@ -384,7 +419,7 @@ def energy(y: np.ndarray, p: tuple) -> tuple[float, float]:
 @_jit
 def _c_horizontal(q0, q1, q2, q3, q4, p):
     """C's horizontal position x_D + (C - D) as the projection evaluates it."""
-    tr, at = _geometry(q2, q3, q4, p)
+    tr, at = _geometry(q2, q3, q4, _t6(p))
     return q0 + at[20], q1 + at[21]
 
 
