@@ -87,6 +87,21 @@ class World:
         v = self.v_obs + a * s
         return np.array([c[0], c[1], v[0], v[1], a[0], a[1]])
 
+    def _refs(self, n: int) -> np.ndarray:
+        """_ref at t_k, t_k + dt/2, t_k + dt for n steps, vectorised: (n, 3, 6)."""
+        ts = self.t + self.dt * (np.arange(n)[:, None] + np.array([0.0, 0.5, 1.0])[None, :])
+        age = np.maximum(ts - self.t_obs, 0.0)
+        stale = age > self.max_extrapolation
+        sx = np.minimum(age, self.max_extrapolation)[..., None]
+        a = self.a_obs[None, None, :2]
+        refs = np.empty((n, 3, 6))
+        refs[..., 0:2] = self.c_obs[None, None, :2] + self.v_obs[None, None, :2] * sx \
+            + 0.5 * a * sx * sx
+        v = self.v_obs[None, None, :2] + a * sx
+        refs[..., 2:4] = np.where(stale[..., None], 0.0, v)
+        refs[..., 4:6] = np.where(stale[..., None], 0.0, np.broadcast_to(a, v.shape))
+        return refs
+
     def advance(self, t_to: float, max_steps: int = 200) -> int:
         """Step the DAE up to t_to (at most max_steps steps; returns the number taken)."""
         if self.fell:
@@ -95,12 +110,7 @@ class World:
         n = min(int((t_to - self.t) / self.dt + 1e-6), max_steps)
         if n <= 0:
             return 0
-        refs = np.empty((n, 3, 6))
-        for k in range(n):
-            t = self.t + k * self.dt
-            refs[k, 0] = self._ref(t)
-            refs[k, 1] = self._ref(t + 0.5 * self.dt)
-            refs[k, 2] = self._ref(t + self.dt)
+        refs = self._refs(n)
         lam = np.empty((n, 4))
         y = self.y.copy()
         dae.rk4_run(y, self.p, refs, np.zeros(3), self.c_spin, self.dt, np.empty((0, 10)), lam)

@@ -1,0 +1,65 @@
+"""sim/world.py, the SITL world: the DAE driven by the robots' measured motion."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dynamics.kinematics import configuration, points
+from dynamics.object import load_object
+from sim.world import World
+
+OBJ = load_object("large-steel")
+
+
+def _world(phi_dot0: float = 0.0, **kw) -> tuple[World, np.ndarray]:
+    c0 = np.array([0.0, 0.0, OBJ.height_for_nutation(math.radians(20.0))])
+    q0 = configuration(OBJ, c0, math.radians(20.0))
+    w = World(OBJ, q0, lambda ps: ps[0], phi_dot0=phi_dot0, **kw)
+    return w, points(OBJ, q0)["C"]
+
+
+def test_free_rocking_with_c_held_conserves_energy_and_is_symmetric():
+    w, c = _world(phi_dot0=0.8)
+    w.set_robots(0.0, [c], [np.zeros(3)])
+    e0 = w.truth()["energy"]
+    phis = []
+    for _ in range(400):
+        w.advance(w.t + 0.01)
+        phis.append(w.y[4])
+    assert abs(w.truth()["energy"] - e0) < 1e-9 * max(1.0, abs(e0))
+    assert max(phis) == pytest.approx(-min(phis), rel=1e-3)
+    assert np.allclose(w.truth()["C"][:2], c[:2], atol=1e-9)  # C stays where the robot is
+
+
+def test_c_follows_the_robots_and_is_held_when_they_go_silent():
+    w, c = _world()
+    v = np.array([0.05, 0.0, 0.0])
+    for k in range(100):  # robot states at 100 Hz, the world at 1 kHz in between
+        t = 0.01 * k
+        w.set_robots(t, [c + v * t], [v], [np.zeros(3)])
+        w.advance(t + 0.01)
+    assert w.truth()["C"][0] == pytest.approx(c[0] + 0.05 * 1.0, abs=1e-6)
+    x_last = w.truth()["C"][0]
+    w.advance(w.t + 0.5)  # silence: extrapolated for at most 0.1 s, then held
+    assert w.truth()["C"][0] == pytest.approx(x_last + 0.05 * 0.09, abs=2e-3)
+    x_held = w.truth()["C"][0]
+    w.advance(w.t + 0.2)
+    assert w.truth()["C"][0] == pytest.approx(x_held, abs=1e-9)
+
+
+def test_fall_is_detected_and_freezes():
+    w, c = _world(fall_nutation=math.radians(25.0))
+    # drag C away fast: the nutation grows past the fall limit
+    for k in range(200):
+        t = 0.01 * k
+        w.set_robots(t, [c + np.array([0.0, -0.8 * t, 0.0])], [np.array([0.0, -0.8, 0.0])])
+        w.advance(t + 0.01)
+        if w.fell:
+            break
+    assert w.fell and w.truth()["fell"]
+    y = w.y.copy()
+    w.advance(w.t + 1.0)
+    assert np.array_equal(w.y, y)
