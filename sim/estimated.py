@@ -2,9 +2,10 @@
 the truth, feeds an ObjectEstimator and returns its state.
 
 `make_estimated_observer(obj, seed)` gives a callable `(t, y_true) -> ObjectState` for
-`sim.closedloop.ClosedLoopSim(observer=...)`: call it with increasing t (every DAE step is
-best, the sensors keep their own rates). The calibration the estimator gets is the sensors'
-true mounting ("given in config"), optionally perturbed by `calibration_error`.
+`sim.closedloop.ClosedLoopSim(observer=...)`: call it with increasing t; between calls the
+sensors sample the truth interpolated at 1 kHz, so they keep their own rates. The calibration
+the estimator gets is the sensors' true mounting ("given in config"), with the IMU's reference
+yaw off by `yaw_error` (1 deg: the filter estimates the rest when mocap is there).
 """
 
 from __future__ import annotations
@@ -47,10 +48,12 @@ class EstimatedObserver:
                  imu: ImuSpec | None = None, mocap: MocapSpec | None = None,
                  control_point: ControlPointSpec | None = None,
                  config: EstimatorConfig | None = None, t0: float = 0.0,
-                 yaw_error: float = math.radians(1.0)) -> None:
+                 yaw_error: float = math.radians(1.0), substep: float = 0.001) -> None:
         if mode not in MODES:
             raise ValueError(f"mode '{mode}' is not one of {', '.join(MODES)}")
         self.mode = mode
+        self.substep = substep
+        self._prev: tuple[float, np.ndarray] | None = None
         self.imu_spec = imu or ImuSpec()
         self.mocap_spec = mocap or MocapSpec()
         self.imu = ImuModel(obj, self.imu_spec, seed=seed, t0=t0) if mode != "mocap_only" \
@@ -82,7 +85,21 @@ class EstimatedObserver:
                 est.push_control_point(s.t, s.position)
 
     def __call__(self, t: float, y_true: np.ndarray) -> ObjectState:
-        self.feed(self.sample(t, y_true))
+        """Sample the sensors up to t and return the estimate at t. Called less often than
+        every `substep` (the closed loop calls once per 10 ms chunk), the sensors sample the
+        truth interpolated linearly between the calls, so they keep their own rates (the
+        interpolation error, ~0.03 deg over 10 ms of rocking, is far below the sensor noise)."""
+        y = np.asarray(y_true, dtype=float)
+        prev = self._prev
+        if prev is not None and self.substep > 0 and t - prev[0] > 1.5 * self.substep:
+            t0, y0 = prev
+            n = int(math.floor((t - t0) / self.substep + 1e-9))
+            for k in range(1, n):
+                tk = t0 + k * self.substep
+                a = (tk - t0) / (t - t0)
+                self.feed(self.sample(tk, y0 + a * (y - y0)))
+        self.feed(self.sample(t, y))
+        self._prev = (t, y.copy())
         return self.estimator.state(t)
 
 
