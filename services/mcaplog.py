@@ -204,11 +204,22 @@ def is_complete(path: str | Path) -> bool:
         if f.tell() < 16:
             return False
         f.seek(-8, 2)
-        return f.read(8) == b"\x89MCAP0\r\n"
+        return f.read(8) == MAGIC
+
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_mcap(path: str | Path) -> None:
+    """ValueError unless the file starts with the MCAP magic."""
+    with open(path, "rb") as f:
+        if f.read(8) != MAGIC:
+            raise ValueError(f"{path} is not an MCAP file (no MCAP magic at its start)")
 
 
 def iter_messages(path: str | Path) -> Iterator[LogMessage]:
     """Every message of a log, complete or torn, in file order."""
+    check_mcap(path)
     for status, schema, ch, msg in _stream(Path(path)):
         if status != "ok":
             return
@@ -218,6 +229,7 @@ def iter_messages(path: str | Path) -> Iterator[LogMessage]:
 def recover(path: str | Path, out: str | Path) -> dict:
     """Rewrite a (torn) MCAP file into a complete one; returns what was kept."""
     path, out = Path(path), Path(out)
+    check_mcap(path)
     n = 0
     tail = "complete"
     with open(out, "wb") as f:

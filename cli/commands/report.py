@@ -13,6 +13,9 @@ def register(sub) -> None:
     p.add_argument("log", help="the run's MCAP file (a torn one is read up to its last chunk)")
     p.add_argument("--plots", metavar="DIR", help="also write Fig. 9(a)/(b)-like plots here")
     p.add_argument("--full", action="store_true", help="print every field, not just the table")
+    p.add_argument("--recover", metavar="OUT",
+                   help="first rewrite a torn log (a killed logger's) into a complete OUT and "
+                        "report on that")
     add_json_flag(p)
     p.set_defaults(func=run)
 
@@ -23,6 +26,18 @@ def run(args) -> int:
     path = Path(args.log)
     if not path.is_file():
         raise CliError(f"{path} does not exist")
+    if args.recover:
+        from services.mcaplog import recover
+
+        try:
+            rec = recover(path, args.recover)
+        except ValueError as e:
+            raise CliError(str(e)) from None
+        import sys
+
+        print(f"recovered {rec['messages']} messages on {rec['channels']} channels into "
+              f"{rec['out']} ({rec['tail']})", file=sys.stderr)
+        path = Path(args.recover)
     try:
         rep = analyse(path)
     except Exception as e:  # noqa: BLE001 - a file that is not MCAP at all
