@@ -75,11 +75,13 @@ class Snapshot:
     t: float
     q: np.ndarray
     qd: np.ndarray
-    tcp_pose: np.ndarray
-    tcp_speed: np.ndarray
+    tcp_pose: np.ndarray  # base frame [x, y, z, rx, ry, rz]
+    tcp_speed: np.ndarray  # base frame twist
     safety_mode: int
     program_running: bool
     motion: str
+    tcp_world: np.ndarray | None = None  # TCP position in the world (the base calibration)
+    tcp_velocity_world: np.ndarray | None = None
 
 
 @dataclass
@@ -112,6 +114,8 @@ class URControllerEmulator:
         program_start_delay_s: float = 0.05,
         force_limit_n: float = 150.0,
         powered: bool = True,
+        base_position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        base_rotation: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ) -> None:
         self.host = host
         self.model = K.get_model(model)
@@ -122,6 +126,9 @@ class URControllerEmulator:
         self.program_start_delay_s = program_start_delay_s
         self.force_limit_n = force_limit_n
         self.arm = ArmSim(self.model, HOME_Q if q0 is None else q0)
+        # where this arm stands in the SITL world (p_world = R p_base + t), for the hooks
+        self.base_t = np.asarray(base_position, dtype=float)
+        self.base_r = K.rotvec_to_matrix(np.asarray(base_rotation, dtype=float))
         self.lock = threading.RLock()
         self.t = 0.0
         self.tick_count = 0
@@ -220,6 +227,12 @@ class URControllerEmulator:
         """fn(t, snapshot) is called after every controller tick (keep it short)."""
         self._hooks.append(fn)
 
+    def set_tcp_wrench_world(self, force: np.ndarray, torque: np.ndarray | None = None) -> None:
+        """The object's force (and torque) on the TCP in the world frame."""
+        f = self.base_r.T @ np.asarray(force, dtype=float)
+        tq = self.base_r.T @ (np.zeros(3) if torque is None else np.asarray(torque, dtype=float))
+        self.set_tcp_wrench(np.concatenate([f, tq]))
+
     def set_tcp_wrench(self, wrench: np.ndarray) -> None:
         """The force/torque of the world on the TCP, base frame [Fx,Fy,Fz,Tx,Ty,Tz]."""
         w = np.asarray(wrench, dtype=float)
@@ -230,11 +243,14 @@ class URControllerEmulator:
 
     def snapshot(self) -> Snapshot:
         with self.lock:
+            pose, speed = self._tcp_pose().copy(), self._tcp_speed().copy()
             return Snapshot(
                 t=self.t, q=self.arm.q.copy(), qd=self.arm.qd.copy(),
-                tcp_pose=self._tcp_pose().copy(), tcp_speed=self._tcp_speed().copy(),
+                tcp_pose=pose, tcp_speed=speed,
                 safety_mode=self.safety_mode, program_running=self.program_running,
                 motion=self.arm.motion.kind,
+                tcp_world=self.base_r @ pose[:3] + self.base_t,
+                tcp_velocity_world=self.base_r @ speed[:3],
             )
 
     @property
@@ -523,6 +539,7 @@ class URControllerEmulator:
                 with self.lock:
                     self._tick(dt)
                 self._publish()  # every tick, as a controller does (a burst when catching up)
+                self._run_hooks()  # and the world sees every tick
                 steps += 1
                 behind = time.monotonic() - t_next
                 if behind < dt or steps >= 100:
@@ -531,16 +548,19 @@ class URControllerEmulator:
             if time.monotonic() - t_next > 0.25:
                 self.late_ticks += 1
                 t_next = time.monotonic()
-            if self._hooks:
-                snap = self.snapshot()
-                for fn in list(self._hooks):
-                    try:
-                        fn(snap.t, snap)
-                    except Exception:  # noqa: BLE001 - a world hook must not kill the controller
-                        log.exception("tick hook failed")
             delay = t_next - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+
+    def _run_hooks(self) -> None:
+        if not self._hooks:
+            return
+        snap = self.snapshot()
+        for fn in list(self._hooks):
+            try:
+                fn(snap.t, snap)
+            except Exception:  # noqa: BLE001 - a world hook must not kill the controller
+                log.exception("tick hook failed")
 
     def _tick(self, dt: float) -> None:
         self.t += dt

@@ -1,0 +1,42 @@
+"""The emulator's world side: the tick hook (the TCP drives C) and the object's force input."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from firmware_bridge.robots.ur import BasePose, base_to_world
+from sim.ur_emulator import Snapshot, URControllerEmulator
+
+
+def test_tick_hook_sees_the_tcp_in_the_world_at_500hz_and_the_force_limit_stops(
+    ur_ports_free: Callable[[str], None],
+) -> None:
+    ur_ports_free("127.0.0.1")
+    emu = URControllerEmulator("127.0.0.1", base_position=(1.0, 2.0, 0.5),
+                               base_rotation=(0.0, 0.0, math.pi / 2))
+    seen: list[Snapshot] = []
+    emu.add_tick_hook(lambda t, s: seen.append(s))
+    with emu:
+        time.sleep(1.0)
+        t_ctrl = emu.t
+        emu.set_tcp_wrench_world(np.array([0.0, 10.0, -20.0]))
+        time.sleep(0.1)
+        wrench = emu._values(["actual_TCP_force"])["actual_TCP_force"]
+        emu.set_tcp_wrench_world(np.array([0.0, 0.0, -200.0]))  # the object pulls too hard
+        time.sleep(0.1)
+        stopped = emu.safety_mode
+    # one call per controller tick (2 ms), in controller time
+    ts = np.array([s.t for s in seen])
+    assert np.allclose(np.diff(ts), 0.002) and len(ts) >= 0.9 * t_ctrl / 0.002
+    base = BasePose.from_config({"base_position": [1.0, 2.0, 0.5], "base_yaw_deg": 90.0})
+    s = seen[-1]
+    assert s.tcp_world is not None
+    np.testing.assert_allclose(s.tcp_world, base_to_world(base, s.tcp_pose[:3]), atol=1e-12)
+    # world +y is the base's +x after a 90 deg yaw: the force arrives in the base frame
+    np.testing.assert_allclose(wrench[:3], [10.0, 0.0, -20.0], atol=1e-12)
+    assert stopped == 3 and emu.protective_stops == 1
+    assert "TCP force" in emu.events[-1][1]
