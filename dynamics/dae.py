@@ -90,10 +90,10 @@ def _solve(tr, at, x0, x1, v0, v1, v2, v3, v4, p, ref, fext, c_spin, alpha):
     k00 = d00 * d00 + d01 * d01 + d02 * d02
     k01 = d00 * d10 + d01 * d11 + d02 * d12
     k11 = d10 * d10 + d11 * d11 + d12 * d12
-    det = k00 * k11 - k01 * k01
-    i00 = k11 / det
-    i01 = -k01 / det
-    i11 = k00 / det
+    idet = 1.0 / (k00 * k11 - k01 * k01)
+    i00 = k11 * idet
+    i01 = -k01 * idet
+    i11 = k00 * idet
     e0 = rhs2 - rhs0
     e1 = rhs3 - rhs1
     w0 = i00 * e0 + i01 * e1
@@ -125,8 +125,10 @@ def _solve(tr, at, x0, x1, v0, v1, v2, v3, v4, p, ref, fext, c_spin, alpha):
     b1 = p1 + j12 * p2 + j13 * p3 + j14 * p4 + rt[1]
     b2 = j23 * p3 + j24 * p4 + rt[2]
     # along n: n^T (m J^T (J (qdd_p + s n) + a0) - f) = 0
+    # (1 / den depends on the angles only: off the critical path)
+    iden = 1.0 / (m * (jn0 * jn0 + jn1 * jn1 + jn2 * jn2))
     num = n0 * f0 + n1 * f1 + n2 * f2 + n3 * f3 + n4 * f4 - m * (jn0 * b0 + jn1 * b1 + jn2 * b2)
-    s = num / (m * (jn0 * jn0 + jn1 * jn1 + jn2 * jn2))
+    s = num * iden
     qdd = (p0 + s * n0, p1 + s * n1, p2 + s * n2, p3 + s * n3, p4 + s * n4)
     # multipliers from A^T lam = r = M qdd + h - zeta = m J^T a - f, a = CM acceleration
     a0 = m * (b0 + s * jn0)
@@ -150,8 +152,10 @@ def _solve(tr, at, x0, x1, v0, v1, v2, v3, v4, p, ref, fext, c_spin, alpha):
 @_inline
 def _project_t(y, at, ref):
     """y (10-tuple) put back on the constraints exactly: x_D, y_D so that C is at the reference
-    (they enter C with unit coefficients), and the least-norm correction of q_dot onto the
-    velocity rows, solved with the rows (G, C - G), whose Gram matrix is better conditioned."""
+    (they enter C with unit coefficients), and the least-norm correction dq of q_dot onto the
+    velocity rows, in closed form: with the rows (G, C - G) = ([I, A_G], [0, Da]), the angle part
+    is dw = Da^T (Da Da^T)^-1 e_D + t n (n spans Da's null space) and du = e_G - A_G dw, and t
+    minimises |du|^2 + |dw|^2."""
     # one refinement so that C as `c_position` evaluates it, x_D + (C - D), lands on the
     # reference bit for bit where the floating-point grid allows (a run restarted from y with C
     # held where it is then holds the same reference)
@@ -168,46 +172,33 @@ def _project_t(y, at, ref):
     d11 = at[18] - g13
     d12 = at[19] - g14
     # residuals of the rows G and C - G
-    e0 = v0 + g02 * v2 + g03 * v3 + g04 * v4
-    e1 = v1 + g12 * v2 + g13 * v3 + g14 * v4
-    e2 = d00 * v2 + d01 * v3 + d02 * v4 - ref[2]
-    e3 = d10 * v2 + d11 * v3 + d12 * v4 - ref[3]
-    # Gram matrix S of these rows (symmetric positive definite), solved by LDL^T
-    s00 = 1.0 + g02 * g02 + g03 * g03 + g04 * g04
-    s10 = g12 * g02 + g13 * g03 + g14 * g04
-    s11 = 1.0 + g12 * g12 + g13 * g13 + g14 * g14
-    s20 = d00 * g02 + d01 * g03 + d02 * g04
-    s21 = d00 * g12 + d01 * g13 + d02 * g14
-    s22 = d00 * d00 + d01 * d01 + d02 * d02
-    s30 = d10 * g02 + d11 * g03 + d12 * g04
-    s31 = d10 * g12 + d11 * g13 + d12 * g14
-    s32 = d10 * d00 + d11 * d01 + d12 * d02
-    s33 = d10 * d10 + d11 * d11 + d12 * d12
-    l10 = s10 / s00
-    l20 = s20 / s00
-    l30 = s30 / s00
-    dd1 = s11 - l10 * s10
-    u21 = s21 - l20 * s10
-    u31 = s31 - l30 * s10
-    l21 = u21 / dd1
-    l31 = u31 / dd1
-    dd2 = s22 - l20 * s20 - l21 * u21
-    u32 = s32 - l30 * s20 - l31 * u21
-    l32 = u32 / dd2
-    dd3 = s33 - l30 * s30 - l31 * u31 - l32 * u32
-    z1 = e1 - l10 * e0
-    z2 = e2 - l20 * e0 - l21 * z1
-    z3 = e3 - l30 * e0 - l31 * z1 - l32 * z2
-    w3 = z3 / dd3
-    w2 = z2 / dd2 - l32 * w3
-    w1 = z1 / dd1 - l21 * w2 - l31 * w3
-    w0 = e0 / s00 - l10 * w1 - l20 * w2 - l30 * w3
+    eg0 = v0 + g02 * v2 + g03 * v3 + g04 * v4
+    eg1 = v1 + g12 * v2 + g13 * v3 + g14 * v4
+    ed0 = d00 * v2 + d01 * v3 + d02 * v4 - ref[2]
+    ed1 = d10 * v2 + d11 * v3 + d12 * v4 - ref[3]
+    k00 = d00 * d00 + d01 * d01 + d02 * d02
+    k01 = d00 * d10 + d01 * d11 + d02 * d12
+    k11 = d10 * d10 + d11 * d11 + d12 * d12
+    idet = 1.0 / (k00 * k11 - k01 * k01)
+    c0 = (k11 * ed0 - k01 * ed1) * idet
+    c1 = (k00 * ed1 - k01 * ed0) * idet
+    w2 = d00 * c0 + d10 * c1
+    w3 = d01 * c0 + d11 * c1
+    w4 = d02 * c0 + d12 * c1
+    n2 = d01 * d12 - d02 * d11
+    n3 = d02 * d10 - d00 * d12
+    n4 = d00 * d11 - d01 * d10
+    m0 = g02 * n2 + g03 * n3 + g04 * n4
+    m1 = g12 * n2 + g13 * n3 + g14 * n4
+    gp0 = eg0 - (g02 * w2 + g03 * w3 + g04 * w4)
+    gp1 = eg1 - (g12 * w2 + g13 * w3 + g14 * w4)
+    t = (m0 * gp0 + m1 * gp1) / (m0 * m0 + m1 * m1 + n2 * n2 + n3 * n3 + n4 * n4)
     return (x0, x1, y[2], y[3], y[4],
-            v0 - w0,
-            v1 - w1,
-            v2 - (g02 * w0 + g12 * w1 + d00 * w2 + d10 * w3),
-            v3 - (g03 * w0 + g13 * w1 + d01 * w2 + d11 * w3),
-            v4 - (g04 * w0 + g14 * w1 + d02 * w2 + d12 * w3))
+            v0 - (gp0 - t * m0),
+            v1 - (gp1 - t * m1),
+            v2 - (w2 + t * n2),
+            v3 - (w3 + t * n3),
+            v4 - (w4 + t * n4))
 
 
 @_inline
