@@ -371,6 +371,20 @@ class Workspace:
             return f"target height {p[2]:.3f} m is outside [{self.z_min}, {self.z_max}] m"
         return None
 
+    def distance_to_edge(self, p: np.ndarray) -> float:
+        """Signed distance (m) of the TCP position p (base frame) to the nearest boundary of the
+        shell: > 0 inside. What a gait needs to see the workspace edge coming (the paper's
+        walks ended at ~1.4 m because the arm's base is fixed)."""
+        p = np.asarray(p, dtype=float)
+        shoulder = np.array([0.0, 0.0, self.model.d[0]])
+        d = [
+            (self.model.reach - self.margin) - float(np.linalg.norm(p - shoulder)),
+            math.hypot(p[0], p[1]) - self.model.min_radius,
+            p[2] - self.z_min,
+            self.z_max - p[2],
+        ]
+        return float(min(d))
+
     def solve(
         self, pose: np.ndarray, q_near: np.ndarray, tcp: np.ndarray | None = None
     ) -> np.ndarray:

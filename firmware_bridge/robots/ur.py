@@ -535,7 +535,8 @@ class URRobot(Robot):
                 if self.servo_mode == "servoj":
                     ok = c.servoJ(list(q), 0.5, 0.5, period, self.lookahead_s, self.gain)
                 else:
-                    pose = list(self.target_pose_base(p))
+                    # the pose of the (checked, smoothed) joint target: same safety as servoJ
+                    pose = list(K.fk_pose(self.model, q, self.tcp))
                     ok = c.servoL(pose, 0.5, 0.5, period, self.lookahead_s, self.gain)
         except RuntimeError as e:
             ok = False

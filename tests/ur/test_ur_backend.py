@@ -150,6 +150,18 @@ def test_backend_tracks_c_and_reports_world_state(emulator) -> None:
     asyncio.run(run())
 
 
+def test_servol_mode_streams_poses_the_controller_solves(emulator) -> None:
+    async def run() -> None:
+        rb, start = await _start(emulator, servo="servol")
+        lag, rms = await _stream(rb, start, 1.5)
+        assert rms < 0.006 and lag < 0.2, (lag, rms)
+        assert emulator.get("command_log")[-1][2] == "servoL"
+        await rb.finish()
+        await rb.close()
+
+    asyncio.run(run())
+
+
 def test_unreachable_and_bad_setpoints_are_refused_before_they_are_sent(emulator) -> None:
     async def run() -> None:
         rb, start = await _start(emulator)

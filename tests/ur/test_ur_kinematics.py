@@ -135,3 +135,16 @@ def test_joint_limits_and_workspace_refuse_with_reasons() -> None:
         np.testing.assert_allclose(K.fk_pose(m, qs)[:3], p, atol=1e-8)
         assert K.joint_limit_violation(m, qs) is None
     assert solved > 50
+
+
+def test_distance_to_the_workspace_edge_is_signed_and_consistent_with_the_check() -> None:
+    ws = K.Workspace(K.get_model("ur10"), z_min=-0.2)
+    shoulder_z = ws.model.d[0]
+    # along +x at shoulder height: the edge is at reach - margin = 1.25 m
+    for x in (0.5, 1.0, 1.2, 1.3):
+        d = ws.distance_to_edge(np.array([x, 0.0, shoulder_z]))
+        assert d == pytest.approx(min(1.25 - x, x - 0.2), abs=1e-12)
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        p = rng.uniform([-1.5, -1.5, -0.5], [1.5, 1.5, 1.5])
+        assert (ws.distance_to_edge(p) > 0) == (ws.check_position(p) is None)
