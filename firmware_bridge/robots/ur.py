@@ -28,8 +28,11 @@ SetpointRejected and nothing is sent. A supervisor thread watches the safety sta
 (protective stop -> recovered through the dashboard: close popup, unlock protective stop, then
 restart the control script; emergency stop -> reported, never cleared by us), the link (stale
 RTDE data or a lost connection -> reconnect periodically) and the setpoint stream (no fresh
-setpoint within `setpoint_timeout_s` -> servoStop). The controller's own RTDE watchdog is set
-too, so a dead client also stops the arm.
+setpoint within `setpoint_timeout_s` -> servoStop) and the program (a control script that ended
+under us, e.g. by the controller's watchdog, is restarted once the arm is powered). The
+controller's own RTDE watchdog is set too, so a dead client also stops the arm. The streamed
+joint target never moves faster than `servo_speed_frac` of a joint's speed limit nor changes
+rate by more than `servo_accel`: after a stall of the stream it ramps instead of jumping.
 
 ur_rtde calls block (their constructors even hold the GIL while connecting): one-shot calls
 run in a thread executor, the servo stream and the supervisor in their own threads.
