@@ -313,7 +313,11 @@ class Px4Robot(Robot):
                 int(t * 1e6), PositionBody(float(n), float(e), float(d)),
                 AngleBody(roll, pitch, yaw), Covariance([math.nan]), 0)
             try:
-                await self._io(mocap.set_vision_position_estimate(est))
+                fast = _sync_plugin(mocap)
+                if fast is not None:
+                    fast.set_vision_position_estimate(est)  # only queues a message
+                else:
+                    await self._io(mocap.set_vision_position_estimate(est))
                 self._mocap_sent_t = t
                 self.counters["vision_sent"] += 1
             except Exception:  # noqa: BLE001 - counted; the link state shows the cause
@@ -447,9 +451,14 @@ class Px4Robot(Robot):
         n, e, d = (float(x) for x in world_to_ned(p))
         vn, ve, vd = (float(x) for x in world_to_ned(v))
         an, ae, ad = (float(x) for x in world_to_ned(a))
-        await self._io(self._plugins["offboard"].set_position_velocity_acceleration_ned(
-            PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw),
-            AccelerationNed(an, ae, ad)))
+        args = (PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw),
+                AccelerationNed(an, ae, ad))
+        off = self._plugins["offboard"]
+        fast = _sync_plugin(off)
+        if fast is not None:
+            fast.set_position_velocity_acceleration_ned(*args)  # only queues a message
+        else:
+            await self._io(off.set_position_velocity_acceleration_ned(*args))
         self.counters["setpoints_sent"] += 1
 
     async def _setpoint_loop(self) -> None:
@@ -606,3 +615,10 @@ class Px4Robot(Robot):
             self._sdk = None
         self._plugins = {}
 
+
+def _sync_plugin(async_plugin: Any) -> Any:
+    """The native plugin inside MAVSDK's asyncio wrapper. The streaming calls (offboard
+    setpoints, vision estimates) only queue a MAVLink message, so they run on the event loop
+    directly: an executor hand-off per message starves the streams on a loaded machine. The
+    same plugin instance must be used (offboard.start() needs its setpoint)."""
+    return getattr(async_plugin, "_plugin", None)

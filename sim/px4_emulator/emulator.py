@@ -179,6 +179,7 @@ class Px4Emulator:
         self.vision_error_max_m = 0.0
         self.vision_yaw_error_max = 0.0
         self.vision_latency_max_s = 0.0
+        self._t_state = self.t0
         self._truth_hist: deque[tuple[float, np.ndarray, float]] = deque(maxlen=500)
         self._truth_t: deque[float] = deque(maxlen=500)
         self.statustexts: list[str] = []
@@ -244,7 +245,7 @@ class Px4Emulator:
         with self._lock:
             m = self.model
             return {
-                "t": time.monotonic(),
+                "t": self._t_state,  # the time of the last physics step (the state's time)
                 "position": m.position.copy(),
                 "velocity": m.velocity.copy(),
                 "quaternion": m.quaternion(),
@@ -282,7 +283,8 @@ class Px4Emulator:
 
     # ---- estimator validity --------------------------------------------------------------------
     def _vision_fresh(self, now: float) -> bool:
-        return self._vision_last is not None and now - self._vision_last[0] < 0.5
+        # EKF2 keeps a position estimate ~1 s without aiding (dead reckoning), then drops it
+        return self._vision_last is not None and now - self._vision_last[0] < 1.0
 
     def _position_valid(self, now: float) -> bool:
         ev = int(self.params["EKF2_EV_CTRL"])
@@ -448,6 +450,7 @@ class Px4Emulator:
                 self.counters["bad_forces"] = self.counters.get("bad_forces", 0) + 1
                 self._log(f"force hook failed: {e!r}")
         m.step(dt)
+        self._t_state = now
         self._truth_hist.append((now, m.position.copy(), m.yaw))
         self._truth_t.append(now)
 

@@ -115,7 +115,7 @@ async def mocap_feed(emu: Px4Emulator, push: Callable[[float, np.ndarray, np.nda
     """What a mocap system does for a vehicle: its true pose at rate_hz, until cancelled."""
     while True:
         s = emu.snapshot()
-        push(time.monotonic(), s["position"], s["quaternion"])
+        push(s["t"], s["position"], s["quaternion"])  # stamped when it was sampled
         await asyncio.sleep(1.0 / rate_hz)
 
 

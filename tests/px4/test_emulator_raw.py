@@ -101,7 +101,7 @@ def test_arming_checks_and_vision_input(make_emulator, raw_client) -> None:
         while not stop.is_set():
             s = emu.snapshot()
             n, e, d = world_to_ned(s["position"])
-            c.mav.vision_position_estimate_send(int(time.monotonic() * 1e6), n, e, d, 0, 0,
+            c.mav.vision_position_estimate_send(int(s["t"] * 1e6), n, e, d, 0, 0,
                                                 math.pi / 2)
             time.sleep(1 / 40)
 
