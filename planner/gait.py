@@ -6,9 +6,14 @@ the trajectory of the control point C it produces.
 - TIP_FORWARD: C moves along the lean direction x_g until the nutation reaches its target
   (nutation control applied to the upright object, Sec. V-B3).
 - SWING_UP / WALK: at the end of every step (spin rate crossing zero at an extreme) a tilt of
-  C along y_g, alternating sides, of the size given by the energy controller (eq. 8); at the
-  middle of every step (spin crossing zero) a nutation correction along x_g. In WALK the heading
-  controller lessens one side's tilts to steer.
+  C, alternating sides, of the size given by the energy controller (eq. 8); at the middle of
+  every step (spin crossing zero) a nutation correction along x_g. In WALK the heading
+  controller lessens one side's tilts to steer. The tilt direction comes from the model
+  (planner.pumping): in SWING_UP the steepest pumping at the current amplitude (along y_g for
+  large-steel as in the paper; the slimmer presets pump mostly along x_g), in WALK the direction
+  that spends a tilt budget on turning the object about G, which is what makes the zigzag of G
+  advance (see `_walk_direction`); `tilt_mode="y_g"` keeps the paper's pure y_g tilts.
+  Durations are capped by the measured step time, so fast objects (the moai) are served too.
 - STOP: tilts toward the equilibrium take the energy out; RAISE: once the rocking has died down,
   C moves back until the object stands upright again.
 - ABORT: C is brought to rest where it is and held, when the state leaves its envelope (nutation
@@ -90,6 +95,7 @@ class GaitConfig:
     stale_after: float = 0.25         # state older than this at sample time -> ABORT (s)
     slip_time: float = 0.06           # slip or lift-off must last this long to ABORT (s)
     check_contact: bool = True        # judge slip/lift-off from the contact force at G
+    contact_every: int = 2            # ... at every n-th state update
 
     def validate(self) -> None:
         if not 0.0 < self.nutation < 80.0:
@@ -187,6 +193,7 @@ class Gait:
         self._gpos: list[np.ndarray] = []
         self._bias = 0.0
         self._hold_after: int | None = None
+        self._updates = 0
         self._kick_side = 1
         self._heading = math.nan
         self._desired: float | None = None
@@ -365,10 +372,10 @@ class Gait:
         if abs(state.phi) > math.radians(cfg.max_spin):
             self._abort(t, f"spin {math.degrees(state.phi):.1f} deg out of bounds")
             return False
-        if cfg.check_contact:
-            s = self.sample(t)
-            ref = np.array([s.position[0], s.position[1], s.velocity[0], s.velocity[1],
-                            s.acceleration[0], s.acceleration[1]])
+        self._updates += 1
+        if cfg.check_contact and self._updates % cfg.contact_every == 0:
+            p, v, a = self.traj.eval(t)
+            ref = np.array([p[0], p[1], v[0], v[1], a[0], a[1]])
             y = np.concatenate([state.q, state.qd]).astype(float)
             fg = contact_force_at_g(self.obj, y, ref)
             usage = friction_usage(fg)

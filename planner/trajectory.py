@@ -168,6 +168,8 @@ class CTrajectory:
 
     def fold(self, t: float) -> None:
         """Fold the moves finished by time t into the base (keeps evaluation cheap)."""
+        if not self.moves or min(m.t_end for m in self.moves) > t:
+            return
         done = [m for m in self.moves if m.t_end <= t]
         if done:
             for m in done:

@@ -106,7 +106,7 @@ class SimConfig:
     dt: float = 1e-3             # DAE step (1 kHz)
     chunk: int = 10              # DAE steps per planner update (state rate 1 / (chunk dt))
     record_every: int = 1        # keep every n-th chunk in the time series
-    alloc_every: int = 5         # robot targets / cable tensions every n-th chunk (20 Hz)
+    alloc_every: int = 10        # robot targets / cable tensions every n-th chunk (10 Hz)
 
     def validate(self) -> None:
         if self.setting not in SETTINGS:
