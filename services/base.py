@@ -8,6 +8,7 @@ handled here, one at a time, with `tick(now)` at `tick_hz`) -> stop on SIGTERM/S
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import queue
@@ -107,6 +108,10 @@ class ServiceBase:
         self.bus = self.open_bus()
         try:
             self.setup()
+            # everything built so far lives for the whole run: keep it out of the collector's
+            # full passes (long gen-2 pauses are a latency tail)
+            gc.collect()
+            gc.freeze()
             self.bus.liveliness_token(self.name)
             self.state = "ready"
             self.log.info("ready (%s, pid %d)", self.svc.backend or self.svc.robot_type or
