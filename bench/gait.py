@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 from dynamics.object import PRESETS
 from planner.gait import GaitConfig
@@ -22,10 +23,14 @@ def main(argv: list[str] | None = None) -> int:
     # warm-up: compile (cached) kernels and calibrate outside the timing
     ClosedLoopSim(obj, GaitConfig(), SimConfig()).run(2)
     sim = ClosedLoopSim(obj, GaitConfig(), SimConfig())
+    c0 = time.process_time()
     res = sim.run(a.steps)
-    out = {"realtime_factor": res.summary["realtime_factor"], "sim_time_s": sim.t,
-           "wall_s": sim.wall, "steps": res.summary["steps"], "object": a.object,
-           "target": 50.0}
+    cpu = time.process_time() - c0
+    # wall-clock figure, and the CPU-time one (what it would be on an otherwise idle core;
+    # the machine is shared)
+    out = {"realtime_factor": res.summary["realtime_factor"], "realtime_factor_cpu": sim.t / cpu,
+           "sim_time_s": sim.t, "wall_s": sim.wall, "cpu_s": cpu,
+           "steps": res.summary["steps"], "object": a.object, "target": 50.0}
     if a.json:
         sys.stdout.write(json.dumps(out) + "\n")
     else:
