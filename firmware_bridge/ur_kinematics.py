@@ -208,7 +208,8 @@ def _wrap(x: float) -> float:
 
 
 def ik_all(
-    model: URModel, target: np.ndarray, tcp: np.ndarray | None = None, q6_hint: float = 0.0
+    model: URModel, target: np.ndarray, tcp: np.ndarray | None = None, q6_hint: float = 0.0,
+    verify: bool = True,
 ) -> list[np.ndarray]:
     """All (up to 8) joint solutions in (-pi, pi] reaching the 4x4 base->TCP `target`.
 
@@ -268,6 +269,8 @@ def ik_all(
                 t34 = np.linalg.inv(t12 @ t23) @ t14
                 q4 = math.atan2(t34[1, 0], t34[0, 0])
                 sols.append(np.array([_wrap(v) for v in (q1, q2, q3, q4, q5, q6)]))
+    if not verify:
+        return sols
     # keep only true solutions (guards the numerical edge cases above)
     good = []
     for s in sols:
@@ -303,24 +306,30 @@ def ik_nearest(
     if t.shape == (6,):
         t = pose_to_matrix(t)
     q_near = np.asarray(q_near, dtype=float)
-    sols = ik_all(model, t, tcp, q6_hint=float(q_near[5]))
+    t06 = t @ np.linalg.inv(pose_to_matrix(tcp)) if tcp is not None else t
+    # candidates unverified (8 FKs cost as much as the IK); the chosen one is verified below
+    sols = ik_all(model, t06, None, q6_hint=float(q_near[5]), verify=False)
     if not sols:
         raise KinematicsError(
             f"pose {matrix_to_pose(t).round(4).tolist()} is out of reach of the {model.name}"
         )
-    best, best_cost = None, math.inf
+    ranked = []
     for s in sols:
         b = _nearest_branch(s, q_near, model)
-        if b is None:
-            continue
-        cost = float(np.max(np.abs(b - q_near)))
-        if cost < best_cost:
-            best, best_cost = b, cost
-    if best is None:
+        if b is not None:
+            ranked.append((float(np.max(np.abs(b - q_near))), b))
+    ranked.sort(key=lambda cb: cb[0])
+    for _, b in ranked:
+        err = fk(model, b) - t06
+        if np.max(np.abs(err[:3, 3])) < 1e-6 and np.max(np.abs(err[:3, :3])) < 1e-6:
+            return b
+    if not ranked:
         raise KinematicsError(
             f"pose {matrix_to_pose(t).round(4).tolist()} needs joints outside the limits"
         )
-    return best
+    raise KinematicsError(
+        f"pose {matrix_to_pose(t).round(4).tolist()} is out of reach of the {model.name}"
+    )
 
 
 # ---------------------------------------------------------------- limits and workspace
