@@ -175,13 +175,13 @@ def test_speedl_and_speedj_reach_the_commanded_speed_and_stop(emulator) -> None:
     z0, t0 = r.getActualTCPPose()[2], r.getTimestamp()
     time.sleep(0.3)
     assert (r.getActualTCPPose()[2] - z0) / (r.getTimestamp() - t0) == pytest.approx(0.05, rel=0.05)
-    assert c.speedStop()
-    assert np.linalg.norm(r.getActualTCPSpeed()) < 1e-9
+    assert c.speedStop()  # done when the arm stands (the receive connection may lag a tick)
+    assert wait_until(lambda: np.linalg.norm(r.getActualTCPSpeed()) < 1e-9, 0.5)
     assert c.speedJ([0.3, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0, 0.0)
     assert wait_until(lambda: abs(r.getActualQd()[0] - 0.3) < 1e-6, 2.0)
     assert r.getActualQd()[0] == pytest.approx(0.3, abs=1e-6)
     assert c.speedStop()
-    assert abs(r.getActualQd()[0]) < 1e-9
+    assert wait_until(lambda: abs(r.getActualQd()[0]) < 1e-9, 0.5)
     names = [n for _, _, n in emulator.get("command_log")]
     assert names == ["speedL", "speedStop", "speedJ", "speedStop"]
     c.stopScript()
