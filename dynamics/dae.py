@@ -276,13 +276,18 @@ def _store(y, t):
 
 
 @_jit
+def _solve_y(y, p, ref, fext, c_spin, alpha):
+    """(q_ddot, lam) tuples at the 10-tuple y (one compiled copy for `accelerations` and
+    `_accel`)."""
+    tr, at = _geometry(y[2], y[3], y[4], p)
+    return _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], p, ref, fext, c_spin, alpha)
+
+
+@_jit
 def _accel(y, p, ref, fext, c_spin, alpha, qdd, lam, M, h, A, Adq, JCM, JC, JG, D, CM, C, G):
     """`accelerations` into qdd and lam (the other scratch arrays are left untouched; the
     signature is kept for the callers that pass `_scratch()`)."""
-    pt = _t6(p)
-    tr, at = _geometry(y[2], y[3], y[4], pt)
-    a, b = _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], pt, _t6(ref), _t3(fext),
-                  c_spin, alpha)
+    a, b = _solve_y(_load(y), _t6(p), _t6(ref), _t3(fext), c_spin, alpha)
     for i in range(5):
         qdd[i] = a[i]
     for i in range(4):
@@ -299,10 +304,7 @@ def _scratch():
 @_jit
 def accelerations(y, p, ref, fext, c_spin, alpha):
     """(q_ddot, lam) at state y for the C reference `ref` (see module docstring)."""
-    pt = _t6(p)
-    tr, at = _geometry(y[2], y[3], y[4], pt)
-    a, b = _solve(tr, at, y[0], y[1], y[5], y[6], y[7], y[8], y[9], pt, _t6(ref), _t3(fext),
-                  c_spin, alpha)
+    a, b = _solve_y(_load(y), _t6(p), _t6(ref), _t3(fext), c_spin, alpha)
     qdd = np.empty(5)
     lam = np.empty(4)
     for i in range(5):
