@@ -4,10 +4,11 @@ robot through planner.allocation.allocate, commands as queryables.
 Each object state (`rw/1/object/state`) updates the gait and, at once, the C target sampled at
 the current time is allocated to the robots and published on `rw/1/robot/<id>/setpoint` with the
 state's measurement time and a deadline `deadline_s` ahead. Commands: queryables
-`rw/1/ctl/planner/<cmd>` (start, stop, abort, heading {deg}, waypoint {x, y}, circle {radius},
-status), answered with the gait's own dict. Safety (DESIGN.md §8): while the object state is
-stale (`stale_s`) no setpoint goes out (the robots hold on their watchdogs) and a walking gait
-aborts to a hold; so does it when a robot's state goes stale (that robot is not executing).
+`rw/1/ctl/planner/<cmd>` (start, stop, abort, reset, heading {deg}, waypoint {x, y},
+circle {radius}, status), answered with the gait's own dict. Safety (DESIGN.md §8): while the
+object state is stale (`stale_s`) no setpoint goes out (the robots hold on their watchdogs) and
+a walking gait aborts to a hold; so does it when a robot's state goes stale (that robot is not
+executing).
 The gait is built at the first valid state with C where it is measured, so a restarted planner
 never moves C back to where the run started.
 """
@@ -27,7 +28,7 @@ from services.base import ServiceBase
 from services.bus import query_args, reply_json
 from services.messages import GaitEventMsg, GaitStatusMsg, Keys, ObjectStateMsg, SetpointMsg
 
-COMMANDS = ("start", "stop", "abort", "heading", "waypoint", "circle", "status")
+COMMANDS = ("start", "stop", "abort", "reset", "heading", "waypoint", "circle", "status")
 QUERY = "__query__"
 
 

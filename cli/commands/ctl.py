@@ -1,4 +1,4 @@
-"""`rockwalk ctl start|stop|abort|status|heading DEG|waypoint X,Y|circle R|alive`: operator
+"""`rockwalk ctl start|stop|abort|reset|status|heading DEG|waypoint X,Y|circle R|alive`: operator
 commands to the planner's queryables; prints what the planner answered."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from cli.common import CliError, add_json_flag, emit, parse_xy
 
 def register(sub) -> None:
     p = sub.add_parser("ctl", help="operator control: talk to the running planner")
-    p.add_argument("cmd", choices=["start", "stop", "abort", "status", "heading", "waypoint",
-                                   "circle", "alive"])
+    p.add_argument("cmd", choices=["start", "stop", "abort", "reset", "status", "heading",
+                                   "waypoint", "circle", "alive"])
     p.add_argument("value", nargs="?", help="heading: DEG; waypoint: X,Y (m); circle: R (m)")
     p.add_argument("--router", default=None,
                    help="router endpoint (default $RW_ROUTER or tcp/127.0.0.1:7447)")
