@@ -194,6 +194,7 @@ class Gait:
         self._bias = 0.0
         self._hold_after: int | None = None
         self._updates = 0
+        self._prev_c: np.ndarray | None = None
         self._kick_side = 1
         self._heading = math.nan
         self._desired: float | None = None
@@ -456,6 +457,7 @@ class Gait:
                 gap = self.e_desired - E - self.energy.rls.c
                 u = min(u, max(gap, 0.0) / self.energy.kappa)
             self._gpos = (self._gpos + [self._guidance_position(st)])[-10:]
+            self._prev_c = self.traj.eval(t)[0][:2]
             self._update_bias()
             if (phase == "WALK" and self.heading_ctl.guidance is None
                     and self._hold_after is not None and self.walk_steps >= self._hold_after
@@ -484,10 +486,12 @@ class Gait:
 
     def _guidance_position(self, st: ObjectState) -> np.ndarray:
         """The object's position for guidance: C' averaged over this and the last end of
-        step (the tilts move C from side to side)."""
-        c = points(self.obj, np.asarray(st.q, float))["C"][:2]
-        if self.steps:
-            return 0.5 * (c + self.steps[-1].c[:2])
+        step (the tilts move C from side to side). C is where the robots hold it, so the
+        commanded C is used, free of the estimator's noise (1.5 m above G, 0.3 deg of attitude
+        noise would put 8 mm on an estimated C)."""
+        c = self.traj.eval(st.t)[0][:2]
+        if self._prev_c is not None:
+            return 0.5 * (c + self._prev_c)
         return c
 
     def _travel_heading(self) -> float:

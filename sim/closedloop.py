@@ -373,14 +373,14 @@ class ClosedLoopSim:
         herr = []
         guid = g.heading_ctl.guidance
         for a, b in zip(walk[:-1], walk[1:], strict=False):
-            d = b.c[:2] - a.c[:2]
+            d = self._true_c(res, b.t) - self._true_c(res, a.t)
             hd = self._desired_heading_at(a)
             fwd += float(d @ np.array([math.cos(hd), math.sin(hd)]))
         # heading error: the commanded heading minus the direction in which C' (averaged over
         # two steps) moved over windows of 10 steps, once the heading has first been acquired
         # (a window within 1 deg, or after 50 steps: the swing-up leaves the object turned)
         if len(walk) > 12:
-            cs = np.array([s.c[:2] for s in walk])
+            cs = np.array([self._true_c(res, s.t) for s in walk])
             gp = 0.5 * (cs[1:] + cs[:-1])
             errs = []
             for i in range(len(gp) - 10):
@@ -433,7 +433,7 @@ class ClosedLoopSim:
                                                               - res.c[-1, :2])))
             out["waypoint_reached"] = bool(g.heading_ctl.reached)
         if guid is not None and guid.mode == "circle" and walk:
-            cs = np.array([s.c[:2] for s in walk])
+            cs = np.array([self._true_c(res, s.t) for s in walk])
             r = np.hypot(cs[:, 0] - guid.target[0], cs[:, 1] - guid.target[1])
             out["circle_radius_error_m_rms"] = float(np.sqrt(np.mean((r - guid.radius) ** 2)))
             out["circle_radius_error_m_max"] = float(np.max(np.abs(r - guid.radius)))
@@ -443,6 +443,13 @@ class ClosedLoopSim:
             ang = np.unwrap(np.arctan2(cs[:, 1] - guid.target[1], cs[:, 0] - guid.target[0]))
             out["circle_turn_deg"] = float(math.degrees(ang[-1] - ang[0]))
         return out
+
+    @staticmethod
+    def _true_c(res: SimResult, t: float) -> np.ndarray:
+        """True C' (horizontal C) at time t from the recorded run (the metrics use the truth,
+        not the planner's possibly noisy view)."""
+        k = int(np.clip(np.searchsorted(res.t, t), 0, len(res.t) - 1))
+        return res.c[k, :2]
 
     def _desired_heading_at(self, step) -> float:
         g = self.gait.heading_ctl.guidance

@@ -52,7 +52,8 @@ def write_plots(sim, res, out_dir: Path) -> list[str]:
         d = []
         for a, b in zip(walk[:-1], walk[1:], strict=False):
             h = sim._desired_heading_at(a)
-            d.append(float((b.c[:2] - a.c[:2]) @ np.array([math.cos(h), math.sin(h)])))
+            db = sim._true_c(res, b.t) - sim._true_c(res, a.t)
+            d.append(float(db @ np.array([math.cos(h), math.sin(h)])))
         ax.plot(np.arange(1, len(d) + 1), np.array(d) * 100, lw=0.7)
     ax.set_xlabel("step")
     ax.set_ylabel("forward per step (cm)")
