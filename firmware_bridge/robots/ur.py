@@ -197,6 +197,8 @@ class URRobot(Robot):
         self._q_cmd: np.ndarray | None = None  # last joints streamed
         self._qd_cmd = np.zeros(6)  # and their rate
         self._streaming = False
+        self._gen = 0  # bumped by every stop of the stream: a servo command of an older
+        # generation is never sent after the servoStop that ended it
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.mode = "disconnected"
@@ -280,6 +282,7 @@ class URRobot(Robot):
             self._reject(f"start point unreachable: {e}")
         with self._lock:
             self._streaming = False
+            self._gen += 1
             self._sp = None
         pose = list(self.target_pose_base(p))
 
@@ -364,11 +367,13 @@ class URRobot(Robot):
         with self._lock:
             self._streaming = False
             self._sp = None
+            self._gen += 1
         await self._blocking(self._servo_stop, "hold")
 
     async def finish(self) -> None:
         with self._lock:
             self._streaming = False
+            self._gen += 1
             self._sp = None
             self.mode = "finishing"  # the script is ended on purpose: no restart
         if self._c is None:
@@ -489,7 +494,7 @@ class URRobot(Robot):
         while not self._stop.is_set():
             t_next += period
             with self._lock:
-                sp, t_sp, streaming = self._sp, self._sp_t, self._streaming
+                sp, t_sp, streaming, gen = self._sp, self._sp_t, self._streaming, self._gen
             if not streaming:
                 t_sent = 0.0
             c = self._c
@@ -498,6 +503,7 @@ class URRobot(Robot):
                 if now - t_sp > self.setpoint_timeout_s or now > sp.deadline:
                     with self._lock:
                         self._streaming = False
+                        self._gen += 1
                         self._sp = None
                     self.counters["stale_holds"] += 1
                     self._servo_stop(f"no fresh setpoint for {now - t_sp:.3f} s")
@@ -506,7 +512,7 @@ class URRobot(Robot):
                     # then sees a consistent target velocity even when this thread stalls
                     step = min(max(now - t_sent, period), 0.05) if t_sent > 0 else period
                     t_sent = now
-                    self._stream_one(c, sp, min(now - t_sp, self.extrapolate_max_s), step)
+                    self._stream_one(c, sp, min(now - t_sp, self.extrapolate_max_s), step, gen)
             elif c is not None and self._link_ok and self.watchdog_hz > 0:
                 try:
                     with self._io_lock:
@@ -519,7 +525,9 @@ class URRobot(Robot):
             elif delay < -0.05:
                 t_next = time.monotonic()
 
-    def _stream_one(self, c: Any, sp: Setpoint, dt: float, period: float) -> None:
+    def _stream_one(
+        self, c: Any, sp: Setpoint, dt: float, period: float, gen: int | None = None
+    ) -> None:
         p = sp.position + sp.velocity * dt + 0.5 * sp.acceleration * dt * dt
         near = self._q_cmd if self._q_cmd is not None else self._q_sp
         try:
@@ -527,6 +535,7 @@ class URRobot(Robot):
         except K.KinematicsError as e:
             with self._lock:
                 self._streaming = False
+                self._gen += 1
                 self._sp = None
             self.counters["servo_failures"] += 1
             self._servo_stop(f"extrapolated target left the workspace: {e}")
@@ -535,6 +544,8 @@ class URRobot(Robot):
             q = self._smooth(q, period)
         try:
             with self._io_lock:
+                if gen is not None and gen != self._gen:
+                    return  # the stream was stopped meanwhile
                 if self.servo_mode == "servoj":
                     ok = c.servoJ(list(q), 0.5, 0.5, period, self.lookahead_s, self.gain)
                 else:
@@ -597,6 +608,7 @@ class URRobot(Robot):
                 self.counters["link_losses"] += 1
                 with self._lock:
                     self._streaming = False
+                    self._gen += 1
                     self._sp = None
                 self.mode = "link-lost"
                 self._event("link lost (RTDE data stale): streaming stopped, reconnecting")
@@ -609,6 +621,7 @@ class URRobot(Robot):
                 if self.mode != "emergency-stop":
                     with self._lock:
                         self._streaming = False
+                        self._gen += 1
                         self._sp = None
                     self.mode = "emergency-stop"
                     self._event("EMERGENCY STOP detected: needs a person to release it")
@@ -617,6 +630,7 @@ class URRobot(Robot):
                 if self.mode not in ("protective-stop", "recovering"):
                     with self._lock:
                         self._streaming = False
+                        self._gen += 1
                         self._sp = None
                     self.counters["protective_stops"] += 1
                     self.mode = "protective-stop"
@@ -638,6 +652,7 @@ class URRobot(Robot):
                 # dashboard stop): hold, then a fresh script
                 with self._lock:
                     self._streaming = False
+                    self._gen += 1
                     self._sp = None
                 self.counters["script_restarts"] += 1
                 self.mode = "restarting"
