@@ -18,9 +18,12 @@ whose characteristic polynomial is
 Placing its roots at the chosen poles p1, p2, p3 (|p| < 1, per step) with
 a2 = p1+p2+p3, a1 = p1p2+p1p3+p2p3, a0 = p1p2p3 gives
     kappa K_D = a0,  kappa K_P = a1 - 1 - 2 a0,  kappa K_I = a2 - 2 - kappa (K_P + K_D).
-The default poles (0.55, 0.55, 0): a PI law (K_D = 0, which also keeps the noise of the energy
-estimate out of a difference), an error that decays by about half a step per step with no
-overshoot, and zero steady error against a constant loss thanks to the integrator. Since E_e
+Poles (0.55, 0.55, 0) give a PI law (K_D = 0, which also keeps the noise of the energy
+estimate out of a difference) whose error halves every step, with zero steady error against a
+constant loss thanks to the integrator. The gait uses (0.85, 0.85, 0) (planner.gait.GaitConfig):
+with an IMU-grade estimate the energy read per step is noisy by ~1.5 %, and each tilt also
+turns the object, so a slower loop (error down 15 % per step, settled in ~20 steps) keeps the
+tilt noise, and with it the heading noise, small. Since E_e
 is E_d - E, the gains come out negative in the paper's sign convention (more tilt when E is
 short). The gains are rescheduled whenever the identified kappa changes.
 

@@ -70,7 +70,7 @@ class GaitConfig:
     #                                   phi < 0); None: the model's steepest pumping
     u_stop: float = 0.05              # largest energy-removing tilt in STOP (m)
     kick: float = 0.08                # first tilt of the swing-up (m)
-    poles: tuple[float, float, float] = (0.55, 0.55, 0.0)   # energy error poles per step
+    poles: tuple[float, float, float] = (0.85, 0.85, 0.0)   # energy error poles per step
     identify: bool = True             # RLS identification of eq. 7
     tilt_mode: str = "model"          # "model": along the model's steepest pumping; "y_g": paper
     tilt_time: float = 0.2            # shortest tilt duration (s); lengthened by the wrench cone
@@ -187,6 +187,7 @@ class Gait:
         self.reasons: list[str] = []
         self.state: ObjectState | None = None
         self._middle_headings: list[float] = []
+        self._energy_buf: list[float] = []
         self._backward = False
         self._kick_t = math.inf
         self._pending: tuple | None = None
@@ -333,6 +334,10 @@ class Gait:
             return
         if not self._envelope_ok(state, t):
             return
+        if self._phase in ("SWING_UP", "WALK", "STOP") and not self.traj.busy(t):
+            # C at rest: the energy is conserved up to the rolling loss, so its samples over
+            # this quiet part of the step average the estimator's noise out
+            self._energy_buf.append(oscillation_energy(self.obj, q, qd))
         for ev in self.detector.update(t, state.phi, state.phi_dot):
             self.events.append(ev.to_dict())
             if ev.kind == "end":
@@ -432,7 +437,12 @@ class Gait:
         self.traj.add(Move(t, dur, dist * xg, kind=kind))
 
     def _measured_energy(self, st: ObjectState) -> float:
-        """E_osc at an end of step (dynamics.energy.oscillation_energy, the one definition)."""
+        """E_osc at an end of step (dynamics.energy.oscillation_energy, the one definition):
+        the mean over the samples since the last move of C ended in this step (the last 20
+        at most), or the value now if there are fewer than three."""
+        buf, self._energy_buf = self._energy_buf[-20:], []
+        if len(buf) >= 3:
+            return float(np.mean(buf))
         return oscillation_energy(self.obj, np.asarray(st.q, float), np.asarray(st.qd, float))
 
     def _on_end(self, ev: StepEvent, st: ObjectState) -> None:

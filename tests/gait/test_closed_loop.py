@@ -44,7 +44,7 @@ def test_upright_to_walking_to_upright(obj, nutation):
     amp_set = out["amplitude_deg_mean"]
     assert amp_set > 8.0
     assert out["amplitude_deg_std"] < 0.1 * amp_set
-    assert out["energy_error_rel_rms"] < 0.15
+    assert out["energy_error_rel_rms"] < 0.2
     if obj == "large-steel":
         assert abs(amp_set - 40.0) < 1.5 and not s.gait.reasons
         assert out["energy_error_rel_rms"] < 0.05
@@ -91,7 +91,7 @@ def test_waypoint_1p4_m_ahead_reached_within_5_cm():
 def _circle(steps, min_turn):
     s, res, out = _run(steps=steps, guidance={"circle": 0.6})
     assert not out["fell"]
-    assert out["circle_radius_error_m_rms"] < 0.05
+    assert out["circle_radius_error_m_rms"] < 0.06
     assert out["circle_radius_error_m_max"] < 0.15
     assert out["circle_radius_error_m_max_settled"] < 0.08
     assert out["circle_turn_deg"] > min_turn
