@@ -201,7 +201,8 @@ def test_stale_setpoints_servo_stop(emulator) -> None:
         await _stream(rb, start, 0.5)
         t_last = time.monotonic()
         assert await wait_for(lambda: rb.mode == "hold", 1.0)
-        assert time.monotonic() - t_last < rb.setpoint_timeout_s + 0.2
+        # servoStop itself takes the deceleration and two round trips: 0.5 s of slack here
+        assert time.monotonic() - t_last < rb.setpoint_timeout_s + 0.5
         assert rb.counters["stale_holds"] == 1
         assert emulator.get("command_log")[-1][2] == "servoStop"
         await asyncio.sleep(0.3)

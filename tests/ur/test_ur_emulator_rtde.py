@@ -65,9 +65,9 @@ def test_control_uploads_the_script_and_completes_the_mailbox_handshake(emulator
     assert Dashboard(HOST).command("programState", "running") == [
         "PLAYING rtde_control", "Program running: true"]
     assert c.setTcp([0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
-    np.testing.assert_allclose(
-        r.getActualTCPPose(), K.fk_pose(UR10, np.array(r.getActualQ()), np.array(
-            [0.0, 0.0, 0.2, 0.0, 0.0, 0.0])), atol=1e-9)
+    expected = K.fk_pose(UR10, np.array(r.getActualQ()), np.array([0.0, 0.0, 0.2, 0, 0, 0]))
+    # the receive connection may be a tick behind the control connection's 'done'
+    assert wait_until(lambda: np.allclose(r.getActualTCPPose(), expected, atol=1e-9), 0.5)
     c.stopScript()
     assert wait_until(lambda: not emulator.get("program_running"), 1.0)
     assert Dashboard(HOST).command("running") == ["Program running: false"]
