@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 
 import pytest
@@ -32,6 +33,9 @@ def test_emulate_ur_serves_ur_rtde_and_reports_on_exit(
         q = r.getActualQ()
         q[0] += 0.2
         assert c.moveJ(q, 1.0, 1.4), c.isProgramRunning()
+        t_end = time.monotonic() + 0.5  # the receive connection may be a tick behind
+        while abs(r.getActualQ()[0] - q[0]) > 1e-9 and time.monotonic() < t_end:
+            time.sleep(0.01)
         assert abs(r.getActualQ()[0] - q[0]) < 1e-9
         c.stopScript()
         c.disconnect()

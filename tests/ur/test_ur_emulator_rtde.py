@@ -98,7 +98,7 @@ def test_movej_moves_and_says_done_only_when_the_motion_is(emulator) -> None:
     th.join()
     expected = trapezoid_duration(0.5, 1.0, 1.4)  # the leading joint: 0.5 rad
     assert expected - 0.02 < elapsed < expected + 0.4
-    np.testing.assert_allclose(r.getActualQ(), target, atol=1e-9)
+    assert wait_until(lambda: np.allclose(r.getActualQ(), target, atol=1e-9), 0.5)
     # it really moved in between, monotonically along the straight joint-space line
     progress = [float((q - q0)[0] / 0.5) for t, q in samples if t < t0 + elapsed - 0.05]
     assert min(progress) < 0.05 and 0.3 < np.median(progress) < 0.9
@@ -124,7 +124,7 @@ def test_movel_is_a_straight_line_and_done_at_the_end(emulator) -> None:
     th.join()
     length = float(np.linalg.norm(p1[:3] - p0[:3]))
     assert elapsed > trapezoid_duration(length, 0.2, 1.0) - 0.02
-    np.testing.assert_allclose(r.getActualTCPPose()[:3], p1[:3], atol=1e-6)
+    assert wait_until(lambda: np.allclose(r.getActualTCPPose()[:3], p1[:3], atol=1e-6), 0.5)
     u = (p1[:3] - p0[:3]) / length
     dev = [np.linalg.norm((p[:3] - p0[:3]) - np.dot(p[:3] - p0[:3], u) * u) for _, p in samples]
     assert max(dev) < 1e-4
@@ -197,7 +197,7 @@ def test_joint_limit_breach_is_a_protective_stop_recovered_through_the_dashboard
     bad = q.copy()
     bad[2] = 3.4  # elbow beyond +180 deg
     assert not c.moveJ(list(bad), 1.0, 1.4)
-    assert r.isProtectiveStopped() and r.getSafetyMode() == 3
+    assert wait_until(r.isProtectiveStopped, 0.5) and r.getSafetyMode() == 3
     np.testing.assert_allclose(r.getActualQ(), q, atol=1e-9)  # it never went there
     assert not c.isProgramRunning()
     dash = Dashboard(HOST)
@@ -212,7 +212,7 @@ def test_joint_limit_breach_is_a_protective_stop_recovered_through_the_dashboard
     good = q.copy()
     good[0] += 0.1
     assert c.moveJ(list(good), 1.0, 1.4)
-    np.testing.assert_allclose(r.getActualQ(), good, atol=1e-9)
+    assert wait_until(lambda: np.allclose(r.getActualQ(), good, atol=1e-9), 0.5)
     # a servo jump: the drives saturate, the joint speed limit breaks: protective stop again
     jump = good.copy()
     jump[5] += 1.0
