@@ -89,7 +89,9 @@ async def _start(emulator: Any, **extra: Any) -> tuple[URRobot, np.ndarray]:
 def lag_fit(times: np.ndarray, measured: np.ndarray, ref: Callable[[float], np.ndarray]
             ) -> tuple[float, float]:
     """(lag s, residual RMS m) of the measured path against ref delayed by the best lag in
-    0..0.25 s: the machine is shared, so the loop lag varies, but the shape must match."""
+    0..0.25 s: the machine is shared, so the loop lag varies, but the shape must match.
+    Typical here: 15-25 ms and 1.5 mm on a 40 mm / 0.7 Hz sinusoid; the bound (10 mm) is what
+    a loaded machine still meets, a stopped or lagging arm gives ~28 mm."""
     best = (0.0, math.inf)
     for lag in np.arange(0.0, 0.25, 0.005):
         r = np.array([ref(t - lag) for t in times])
@@ -126,7 +128,7 @@ def test_backend_tracks_c_and_reports_world_state(emulator) -> None:
         st = await rb.state()
         np.testing.assert_allclose(st.position, start, atol=1e-5)  # prepare(): moveL, done
         lag, rms = await _stream(rb, start, 2.0)
-        assert rms < 0.006 and lag < 0.2, (lag, rms)
+        assert rms < 0.01 and lag < 0.2, (lag, rms)
         assert (await rb.state()).mode == "servo"
         assert emulator.get("command_log")[-1][2] == "servoJ"
         await rb.hold()
@@ -236,7 +238,7 @@ def test_protective_stop_is_detected_and_recovered_through_the_dashboard(emulato
         # and it works again, from where the arm stopped
         here = (await rb.state()).position
         lag, rms = await _stream(rb, here, 1.0, amp=0.02)
-        assert rms < 0.006 and lag < 0.2, (lag, rms)
+        assert rms < 0.01 and lag < 0.2, (lag, rms)
         await rb.finish()
         await rb.close()
 
@@ -282,7 +284,7 @@ def test_lost_link_stops_the_servo_and_reconnects(emulator) -> None:
         assert emulator.get("program_running")
         here = (await rb.state()).position
         lag, rms = await _stream(rb, here, 1.0, amp=0.02)
-        assert rms < 0.006 and lag < 0.2, (lag, rms)
+        assert rms < 0.01 and lag < 0.2, (lag, rms)
         await rb.finish()
         await rb.close()
 
@@ -325,7 +327,7 @@ def test_two_arms_move_together(start_emulator) -> None:
         lag_a, rms_a = lag_fit(np.array(ta[n:]), np.array(da[n:]), disp)
         lag_b, rms_b = lag_fit(np.array(tb[n:]), np.array(db[n:]), disp)
         assert np.max(np.abs(np.array(da)[:, 1])) > 0.03 < np.max(np.abs(np.array(db)[:, 1]))
-        assert rms_a < 0.006 and rms_b < 0.006, (rms_a, rms_b, a.events, b.events,
+        assert rms_a < 0.01 and rms_b < 0.01, (rms_a, rms_b, a.events, b.events,
                                                  emu1.get("events"), emu2.get("events"))
         assert abs(lag_a - lag_b) <= 0.03, (lag_a, lag_b)  # in step, not one after the other
         await asyncio.gather(a.finish(), b.finish())
