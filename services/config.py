@@ -63,7 +63,7 @@ class SimParams(_S):
     world: str = "dae"
     rate_hz: float = 1000.0
     tick_hz: float = 200.0
-    max_lag_s: float = 0.05
+    max_lag_s: float = 0.2
     truth_hz: float = 100.0
     imu_hz: float = 100.0
     mocap_hz: float = 50.0
@@ -87,7 +87,11 @@ class EstimatorParams(_S):
 
 
 class PlannerParams(_S):
+    """deadline_s: validity of a setpoint; max_state_age_s: an object state older than this on
+    arrival is not acted on; stale_s: no fresh state for this long -> abort to a hold."""
+
     deadline_s: float = 0.05
+    max_state_age_s: float = 0.2
     stale_s: float = 0.5
     status_hz: float = 5.0
     autostart: bool = False

@@ -114,7 +114,7 @@ class PlannerService(ServiceBase):
         if self.gait is None:
             self._make_gait(state)
         now = time.monotonic()
-        if now - m.t_meas > self.p.deadline_s:
+        if now - m.t_meas > self.p.max_state_age_s:
             self.deadline_misses += 1  # too old to act on
             return
         self.t_state = now

@@ -121,11 +121,15 @@ class SimService(ServiceBase):
 
     def tick(self, now: float) -> None:
         w = self.world
-        if now - w.t > self.p.max_lag_s:  # the process was starved: the world pauses rather
-            self.deadline_misses += 1      # than replay the gap late (its data stays fresh)
-            self.count("paused_ms", int((now - w.t - 1.0 / self.tick_hz) * 1e3))
-            w.t = now - 1.0 / self.tick_hz
-        w.advance(now, max_steps=int(self.p.max_lag_s * self.p.rate_hz) + 2)
+        # starved of CPU, the world falls behind and catches up along the robots' recorded
+        # motion (World.history); beyond max_lag_s it pauses instead (its data stays usable)
+        if now - w.t > self.p.max_lag_s:
+            self.deadline_misses += 1
+            self.count("paused_ms", int((now - w.t - self.p.max_lag_s) * 1e3))
+            w.t = now - self.p.max_lag_s
+        if now - w.t > 2.0 / self.tick_hz:
+            self.count("behind_ticks")
+        w.advance(now, max_steps=int(0.05 * self.p.rate_hz) + 2)
         t = w.t
         if t >= self.t_next["truth"]:
             self.t_next["truth"] = t + 1.0 / self.p.truth_hz

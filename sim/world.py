@@ -13,6 +13,7 @@ the world freezes and says so.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -31,7 +32,7 @@ class World:
     def __init__(self, obj: ObjectModel, q0: np.ndarray, c_from_robots: CFromRobots,
                  dt: float = 1e-3, c_spin: float = 0.0, t0: float = 0.0,
                  fall_nutation: float = math.radians(80.0), max_extrapolation: float = 0.1,
-                 phi_dot0: float = 0.0) -> None:
+                 phi_dot0: float = 0.0, history: int = 400) -> None:
         self.obj = obj
         self.p = np.array(obj.params, dtype=float)
         self.dt = dt
@@ -47,6 +48,10 @@ class World:
         self.v_obs = np.zeros(3)
         self.a_obs = np.zeros(3)
         self.t_obs = t0
+        # the recent observations of C (t, c, v, a), so a world that fell behind real time
+        # catches up along the motion the robots really made, not along the latest sample
+        self.history: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = deque(
+            maxlen=history)
         self.lam = np.zeros(4)
         self.fell = False
         self.steps = 0
@@ -74,6 +79,9 @@ class World:
         self.v_obs = (cp - cm) / (2 * eps)
         self.a_obs = (cp - 2 * c + cm) / (eps * eps)
         self.t_obs = t
+        if self.history and t < self.history[-1][0]:
+            self.history.clear()  # time went back (a restart): the old motion does not apply
+        self.history.append((t, c, self.v_obs.copy(), self.a_obs.copy()))
 
     def _ref(self, t: float) -> np.ndarray:
         age = t - self.t_obs
@@ -88,18 +96,29 @@ class World:
         return np.array([c[0], c[1], v[0], v[1], a[0], a[1]])
 
     def _refs(self, n: int) -> np.ndarray:
-        """_ref at t_k, t_k + dt/2, t_k + dt for n steps, vectorised: (n, 3, 6)."""
+        """_ref at t_k, t_k + dt/2, t_k + dt for n steps, vectorised: (n, 3, 6); each time
+        extrapolates from the latest observation at or before it (from the history)."""
         ts = self.t + self.dt * (np.arange(n)[:, None] + np.array([0.0, 0.5, 1.0])[None, :])
-        age = np.maximum(ts - self.t_obs, 0.0)
+        if len(self.history) > 1 and ts[0, 0] < self.t_obs:
+            ht = np.array([h[0] for h in self.history])
+            idx = np.clip(np.searchsorted(ht, ts, side="right") - 1, 0, len(ht) - 1)
+            t_o = ht[idx]
+            c_o = np.array([h[1] for h in self.history])[idx]
+            v_o = np.array([h[2] for h in self.history])[idx]
+            a_o = np.array([h[3] for h in self.history])[idx]
+        else:
+            t_o, c_o, v_o, a_o = self.t_obs, self.c_obs, self.v_obs, self.a_obs
+        age = np.maximum(ts - t_o, 0.0)
         stale = age > self.max_extrapolation
         sx = np.minimum(age, self.max_extrapolation)[..., None]
-        a = self.a_obs[None, None, :2]
+        c_o = np.broadcast_to(c_o, (n, 3, 3))
+        v_o = np.broadcast_to(v_o, (n, 3, 3))
+        a = np.broadcast_to(a_o, (n, 3, 3))[..., :2]
         refs = np.empty((n, 3, 6))
-        refs[..., 0:2] = self.c_obs[None, None, :2] + self.v_obs[None, None, :2] * sx \
-            + 0.5 * a * sx * sx
-        v = self.v_obs[None, None, :2] + a * sx
+        refs[..., 0:2] = c_o[..., :2] + v_o[..., :2] * sx + 0.5 * a * sx * sx
+        v = v_o[..., :2] + a * sx
         refs[..., 2:4] = np.where(stale[..., None], 0.0, v)
-        refs[..., 4:6] = np.where(stale[..., None], 0.0, np.broadcast_to(a, v.shape))
+        refs[..., 4:6] = np.where(stale[..., None], 0.0, a)
         return refs
 
     def advance(self, t_to: float, max_steps: int = 200) -> int:

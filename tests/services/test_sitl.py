@@ -87,5 +87,8 @@ def test_sigkill_of_any_service_mid_walk_is_survived(tmp_path, victim):
     if victim == "logger":  # not on the control path: the walk goes on through the restart
         assert rep["abort_reasons"] == [] and rep["steps"] >= 10
         assert len(rep["log_files"]) == 2
+    elif victim == "robot-arm0":  # the world holds C where the robot was (its firmware would);
+        # back within the planner's staleness limit the walk recovers, later the gait aborts
+        assert "ABORT" in rep["phases"] or (rep["abort_reasons"] == [] and rep["steps"] >= 10)
     else:  # the control path broke: the robot held and the gait stopped safely
         assert "ABORT" in rep["phases"] or holds >= 1, (rep["phases"], rep["health"])
