@@ -188,6 +188,7 @@ class Gait:
         self.state: ObjectState | None = None
         self._middle_headings: list[float] = []
         self._energy_buf: list[float] = []
+        self._steer_debt = 0.0
         self._backward = False
         self._kick_t = math.inf
         self._pending: tuple | None = None
@@ -485,7 +486,14 @@ class Gait:
                     herr = self._heading_error()
                 # lessen this side's tilt when the steer asks for it
                 if steer * ev.side > 0:
+                    # lessen this side; the tilt held back is added to the next (other side)
+                    # tilt, so steering leaves the energy balance alone and the energy loop
+                    # need not react to it
+                    self._steer_debt = u * abs(steer)
                     u *= 1.0 - abs(steer)
+                elif self._steer_debt > 0:
+                    u = min(u + self._steer_debt, self.cfg.u_max)
+                    self._steer_debt = 0.0
         self._steer = steer
         self.steps.append(StepRecord(t, ev.index, phase, ev.side, ev.extreme, E, u, steer,
                                      self._travel_heading() if math.isfinite(self._heading)
