@@ -15,10 +15,23 @@ $(STAMP): pyproject.toml requirements.lock
 	$(BIN)/python -m pip install -q -c requirements.lock -e ".[dev]"
 	@touch $(STAMP)
 
+# Tools the tests use from Debian: docker-compose validates the compose files (the tests skip
+# with a clear message where it cannot be installed).
+TOOLS := $(VENV)/.tools
+$(TOOLS): | $(STAMP)
+	@if ! command -v docker-compose >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing docker-compose (Debian) to validate the compose files"; \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	      docker-compose) >/dev/null 2>&1 || echo "could not install docker-compose"; \
+	  else echo "docker-compose missing and not root: the compose tests will be skipped"; fi; \
+	fi
+	@touch $@
+
 sitl: $(STAMP)
 	$(BIN)/rockwalk sitl --out runs/sitl
 
-test: $(STAMP)
+test: $(STAMP) $(TOOLS)
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 bench: $(STAMP)

@@ -32,6 +32,7 @@ COPY --from=build /wheels /wheels
 RUN pip install --no-cache-dir --no-index --find-links /wheels rockwalk \
  && rm -rf /wheels
 COPY docker/config /etc/rockwalk
+COPY services/configs /etc/rockwalk/sitl
 RUN mkdir -p /var/lib/rockwalk/runs /home/rockwalk/.cache \
  && chown -R rockwalk:rockwalk /var/lib/rockwalk /home/rockwalk
 USER rockwalk

@@ -34,6 +34,11 @@ class BusConfig:
     mode: str = "client"
     connect: list[str] = field(default_factory=lambda: [DEFAULT_ROUTER])
     listen: list[str] = field(default_factory=list)
+    # security (services/acl.py): user/password of this session, or the router's dictionary
+    # file; the router's access_control section; zenoh's transport/link/tls options
+    usrpwd: dict[str, str] | None = None
+    access_control: dict[str, Any] | None = None
+    tls: dict[str, Any] | None = None
 
     def zenoh_config(self) -> zenoh.Config:
         if self.mode not in ("router", "peer", "client"):
@@ -48,9 +53,12 @@ class BusConfig:
         c.insert_json5("listen/endpoints", json.dumps(listen))
         c.insert_json5("connect/endpoints", json.dumps(self.connect if self.mode != "router"
                                                       else []))
-        if self.mode == "router":
-            # routers do not time out on the connect list; nothing else to tune here
-            pass
+        if self.usrpwd:
+            c.insert_json5("transport/auth/usrpwd", json.dumps(self.usrpwd))
+        if self.access_control:
+            c.insert_json5("access_control", json.dumps(self.access_control))
+        if self.tls:
+            c.insert_json5("transport/link/tls", json.dumps(self.tls))
         return c
 
 

@@ -24,7 +24,7 @@ import msgspec
 
 from services.bus import DEFAULT_ROUTER, BusConfig
 
-KINDS = ("router", "sim", "estimator", "planner", "robot", "logger")
+KINDS = ("router", "sim", "estimator", "planner", "robot", "logger", "mocap", "imu")
 
 
 class ConfigError(ValueError):
@@ -49,6 +49,12 @@ class BusSection(_S):
 
     router: str = DEFAULT_ROUTER
     mode: str = "client"
+    # access control on the embedded router (services/acl.py): role -> usernames, and the
+    # router's user:password dictionary; each service's own identity comes from the
+    # environment (RW_ZENOH_USER, RW_ZENOH_PASSWORD) so no secret sits in the file
+    acl_users: dict[str, list[str]] = msgspec.field(default_factory=dict)
+    users_file: str = ""
+    tls: dict[str, Any] = msgspec.field(default_factory=dict)
 
 
 class RouterParams(_S):
@@ -118,13 +124,42 @@ class LoggerParams(_S):
     viz_hz: float = 20.0
 
 
+class MocapParams(_S):
+    """The real mocap bridge (firmware_bridge/mocap.py): system vicon | optitrack | qualisys |
+    vrpn | ... (mock for tests), hostname, bodies to publish, latency_s of the system."""
+
+    system: str = "mock"
+    hostname: str = ""
+    bodies: list[str] = msgspec.field(default_factory=list)
+    latency_s: float = 0.0
+    gap_s: float = 0.1
+    reconnect_initial_s: float = 0.2
+    reconnect_max_s: float = 5.0
+    extra: dict[str, str] = msgspec.field(default_factory=dict)
+
+
+class ImuParams(_S):
+    """The object's IMU node on CAN (firmware_bridge/imu_can.py): python-can interface and
+    channel (socketcan can0 in the field), node id, nominal rate, options for the interface."""
+
+    sensor_id: str = "object"
+    interface: str = "socketcan"
+    channel: str = "can0"
+    node_id: int = 0
+    rate_hz: float = 200.0
+    stale_after_s: float = 0.1
+    options: dict[str, Any] = msgspec.field(default_factory=dict)
+
+
 PARAMS: dict[str, type[_S]] = {
     "router": RouterParams, "sim": SimParams, "estimator": EstimatorParams,
     "planner": PlannerParams, "robot": RobotParams, "logger": LoggerParams,
+    "mocap": MocapParams, "imu": ImuParams,
 }
 BACKENDS: dict[str, tuple[str, ...]] = {
     "router": ("embedded",), "sim": ("dae",), "estimator": ("truth", "filter"),
     "planner": ("gait",), "robot": ("",), "logger": ("mcap",),
+    "mocap": ("motioncapture",), "imu": ("can",),
 }
 
 
@@ -167,11 +202,31 @@ class Deployment:
 
     def bus(self, mode: str | None = None) -> BusConfig:
         mode = mode or self.bus_section.mode
+        sec = self.bus_section
+        tls = dict(sec.tls) or None
         if mode == "router":
-            return BusConfig(mode="router", connect=[], listen=[self.router])
+            acl = None
+            usrpwd = None
+            if sec.acl_users:
+                from services.acl import access_control
+
+                acl = access_control(sec.acl_users, cert_common_names=tls is not None)
+            if sec.users_file:
+                usrpwd = {"dictionary_file": str(self._resolve(sec.users_file))}
+            return BusConfig(mode="router", connect=[], listen=[self.router], usrpwd=usrpwd,
+                             access_control=acl, tls=tls)
+        user = os.environ.get("RW_ZENOH_USER")
+        usrpwd = ({"user": user, "password": os.environ.get("RW_ZENOH_PASSWORD", "")}
+                  if user else None)
         if mode == "peer":
-            return BusConfig(mode="peer", connect=[self.router], listen=["tcp/127.0.0.1:0"])
-        return BusConfig(mode=mode, connect=[self.router])
+            return BusConfig(mode="peer", connect=[self.router], listen=["tcp/127.0.0.1:0"],
+                             usrpwd=usrpwd, tls=tls)
+        return BusConfig(mode=mode, connect=[self.router], usrpwd=usrpwd, tls=tls)
+
+    def _resolve(self, p: str) -> Path:
+        """A path in the deployment file, relative to the file's folder."""
+        q = Path(p)
+        return q if q.is_absolute() else self.path.parent / q
 
     @property
     def run_dir(self) -> Path:
@@ -245,9 +300,16 @@ def load_deployment(path: str | Path) -> Deployment:
     bus = _convert(raw.get("bus", {}), BusSection, f"{path}: bus")
     if bus.mode not in ("client", "peer"):
         raise ConfigError(f"{path}: bus.mode must be client or peer, got '{bus.mode}'")
-    if not bus.router.startswith("tcp/"):
-        raise ConfigError(f"{path}: bus.router must be an explicit tcp/HOST:PORT endpoint, "
-                          f"got '{bus.router}'")
+    if not bus.router.startswith(("tcp/", "tls/")):
+        raise ConfigError(f"{path}: bus.router must be an explicit tcp/HOST:PORT (or tls/) "
+                          f"endpoint, got '{bus.router}'")
+    if bus.acl_users:
+        from services.acl import PUBLISH
+
+        bad = sorted(set(bus.acl_users) - set(PUBLISH))
+        if bad:
+            raise ConfigError(f"{path}: bus.acl_users: unknown role(s) {', '.join(bad)}; "
+                              f"roles: {', '.join(PUBLISH)}")
     services: dict[str, Service] = {}
     for name, sraw in (raw.get("services") or {}).items():
         where = f"{path}: services.{name}"

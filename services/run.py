@@ -19,6 +19,10 @@ def service_class(kind: str) -> type[ServiceBase]:
         from services.robot import RobotService as C
     elif kind == "logger":
         from services.logger import LoggerService as C
+    elif kind == "mocap":
+        from services.mocap import MocapService as C
+    elif kind == "imu":
+        from services.imu_bridge import ImuBridgeService as C
     else:
         raise ConfigError(f"no service of kind '{kind}'")
     return C
