@@ -28,6 +28,10 @@ def register(sub) -> None:
     g.add_argument("--waypoint", help="walk to X,Y (m) and stop there")
     g.add_argument("--circle", type=float, help="follow a circle of this radius (m)")
     p.add_argument("--noise", action="store_true", help="IMU-grade noise on the state")
+    p.add_argument("--estimator", nargs="?", const="fused", default=None,
+                   choices=("fused", "imu_only", "mocap_only"),
+                   help="close the gait through the estimator on emulated IMU and mocap "
+                        "(default fused)")
     p.add_argument("--latency-ms", type=float, default=0.0, help="actuation latency (ms)")
     p.add_argument("--tilt-mode", default="model", choices=("model", "y_g"),
                    help="tilt along the model's steepest pumping, or along y_g as the paper")
@@ -71,7 +75,12 @@ def simulate(args, show_progress: bool = True):
                           friction=args.friction)
         scfg = SimConfig(setting=args.setting, loss=args.loss, latency_ms=args.latency_ms,
                          noise=args.noise, seed=args.seed)
-        sim = ClosedLoopSim(obj, gcfg, scfg)
+        observer = None
+        if args.estimator:
+            from sim.estimated import make_estimated_observer
+
+            observer = make_estimated_observer(obj, seed=args.seed, mode=args.estimator)
+        sim = ClosedLoopSim(obj, gcfg, scfg, observer=observer)
     except ValueError as e:
         raise CliError(str(e)) from None
     guidance = None
