@@ -78,3 +78,13 @@ def test_every_field_deployment_file_validates():
         kinds = {s.kind for s in dep.services.values()}
         assert "planner" in kinds and "estimator" in kinds and "sim" not in kinds, p.name
         assert all(s.robot_type in ("px4", "ur") for s in dep.robots()), p.name
+
+
+def test_service_check_validates_without_starting(capsys):
+    from cli.main import main
+
+    cfg = str(DOCKER / "config" / "field-dual-arm-cable.toml")
+    assert main(["service", "robot-arm1", "--config", cfg, "--check"]) == 0
+    assert "is valid" in capsys.readouterr().out
+    assert main(["service", "robot-arm9", "--config", cfg, "--check"]) == 2
+    assert "no service 'robot-arm9'" in capsys.readouterr().err
