@@ -90,12 +90,19 @@ class GaitConfig:
     lookahead: float = 0.25           # guidance lookahead (m)
     waypoint_tolerance: float = 0.05  # waypoint reached within (m)
     v_max: float = 1.0                # largest speed of C (m/s)
-    max_nutation: float = 60.0        # envelope (deg)
+    max_nutation: float = 0.0         # envelope (deg); 0: the target nutation + 20, at most 85
     max_spin: float = 80.0            # envelope (deg)
     stale_after: float = 0.25         # state older than this at sample time -> ABORT (s)
     slip_time: float = 0.06           # slip or lift-off must last this long to ABORT (s)
     check_contact: bool = True        # judge slip/lift-off from the contact force at G
     contact_every: int = 2            # ... at every n-th state update
+
+    @property
+    def nutation_envelope(self) -> float:
+        """The largest nutation (deg) before ABORT."""
+        if self.max_nutation > 0.0:
+            return self.max_nutation
+        return min(85.0, max(60.0, self.nutation + 20.0))
 
     def validate(self) -> None:
         if not 0.0 < self.nutation < 80.0:
@@ -373,7 +380,7 @@ class Gait:
 
     def _envelope_ok(self, state: ObjectState, t: float) -> bool:
         cfg = self.cfg
-        if abs(state.theta) > math.radians(cfg.max_nutation) or state.theta < 0:
+        if abs(state.theta) > math.radians(cfg.nutation_envelope) or state.theta < 0:
             self._abort(t, f"nutation {math.degrees(state.theta):.1f} deg out of bounds")
             return False
         if abs(state.phi) > math.radians(cfg.max_spin):
