@@ -80,6 +80,7 @@ def test_robot_service_tracks_rejects_holds_and_finishes(router, client, deploym
     while (t := time.monotonic() - t0) < 0.5:
         seq += 1
         bus.put(m.Keys.setpoint("arm0"), _sp([0.2 * t, 0.0, 1.4], [0.2, 0.0, 0.0], seq))
+        t_last_accepted = time.monotonic()
         time.sleep(0.01)
     time.sleep(0.05)
     last = states[-1]
@@ -93,13 +94,12 @@ def test_robot_service_tracks_rejects_holds_and_finishes(router, client, deploym
         b'"position":[0.1', b'"position":[null'))
     bus.put(m.Keys.setpoint("arm0"), _sp([0.1, 0.0, 1.4], seq=seq + 2, deadline=-0.01))
     # silence: hold after 0.3 s, finish after 3 s
-    t_silent = time.monotonic()
     assert wait_for(lambda: states[-1].holding, 2.0)
-    t_hold = time.monotonic() - t_silent
+    t_hold = time.monotonic() - t_last_accepted  # the watchdog counts from the last accepted
     assert 0.25 < t_hold < 0.6
     p_hold = np.array(states[-1].position)
     assert wait_for(lambda: states[-1].mode == "finished", 5.0)
-    assert 2.8 < time.monotonic() - t_silent < 4.0
+    assert 2.8 < time.monotonic() - t_last_accepted < 4.2
     assert np.allclose(states[-1].position, p_hold, atol=1e-3)  # held still
     assert states[-1].sp_seq == seq  # the bad and the late setpoints never executed
     assert states[-1].rejected == 1
