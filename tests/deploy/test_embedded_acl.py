@@ -3,11 +3,6 @@
 
 from __future__ import annotations
 
-import json
-import os
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -20,28 +15,6 @@ from services.messages import Keys, RobotStateMsg, SetpointMsg, encode
 pytestmark = pytest.mark.xdist_group("zenoh-acl")
 
 USERS = {"planner": "pw-planner", "arm0": "pw-arm0", "operator": "pw-operator"}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _client(port: int, user: str) -> zenoh.Session:
-    c = zenoh.Config()
-    c.insert_json5("mode", '"client"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    c.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": USERS[user]}))
-    end = time.monotonic() + 20
-    while True:
-        try:
-            return zenoh.open(c)
-        except zenoh.ZError:
-            if time.monotonic() > end:
-                raise
-            time.sleep(0.2)
 
 
 def _deployment(tmp: Path, port: int) -> Path:
@@ -69,24 +42,15 @@ params = {{ rate_hz = 50.0, hold_after_s = 5.0, finish_after_s = 30.0 }}
     return p
 
 
-def _spawn(cfg: Path, name: str, user: str | None, tmp: Path) -> subprocess.Popen:
-    env = dict(os.environ, RW_RUN_DIR=str(tmp))
-    if user:
-        env.update(RW_ZENOH_USER=user, RW_ZENOH_PASSWORD=USERS[user])
-    return subprocess.Popen([sys.executable, "-m", "cli.main", "service", name, "--config",
-                             str(cfg)], env=env, stdout=subprocess.DEVNULL,
-                            stderr=open(tmp / f"{name}.log", "w"))
-
-
-def test_robot_service_accepts_setpoints_only_from_the_planner(tmp_path: Path):
-    port = _free_port()
+def test_robot_service_accepts_setpoints_only_from_the_planner(tmp_path: Path, free_port,
+                                                               zenoh_client,
+                                                               running_services):
+    port = free_port()
     cfg = _deployment(tmp_path, port)
-    procs = [_spawn(cfg, "router", None, tmp_path)]
-    try:
-        time.sleep(1.0)
-        procs.append(_spawn(cfg, "robot-arm0", "arm0", tmp_path))
-        operator = _client(port, "operator")
-        planner = _client(port, "planner")
+    with running_services(cfg, ["router", "robot-arm0"], tmp_path,
+                          {"robot-arm0": ("arm0", USERS["arm0"])}):
+        operator = zenoh_client(port, "operator", USERS["operator"])
+        planner = zenoh_client(port, "planner", USERS["planner"])
         states: list[RobotStateMsg] = []
         sub = operator.declare_subscriber(
             Keys.robot_state("arm0"),
@@ -119,11 +83,3 @@ def test_robot_service_accepts_setpoints_only_from_the_planner(tmp_path: Path):
         sub.undeclare()
         operator.close()
         planner.close()
-    finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()

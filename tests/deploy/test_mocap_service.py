@@ -3,32 +3,20 @@ rw/1/sensor/mocap/<body>, over a real router, each service its own process."""
 
 from __future__ import annotations
 
-import json
-import os
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import msgspec
 import pytest
-import zenoh
 
 from services.messages import HealthMsg, MocapMsg
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 BODIES = "object(0.1,0.2,0.3,1,0,0,0);quad1(1,-1,2,1,0,0,0)"
 
 
-def test_mocap_service_publishes_poses_with_capture_times(tmp_path: Path):
-    port = _free_port()
+def test_mocap_service_publishes_poses_with_capture_times(tmp_path: Path, free_port,
+                                                         zenoh_client, running_services):
+    port = free_port()
     cfg = tmp_path / "mocap.toml"
     cfg.write_text(f"""
 [deployment]
@@ -49,24 +37,8 @@ bodies = ["object", "quad1"]
 latency_s = 0.005
 extra = {{ rate = "100", rigid_bodies = "{BODIES}" }}
 """)
-    env = dict(os.environ, RW_RUN_DIR=str(tmp_path))
-    procs = [subprocess.Popen([sys.executable, "-m", "cli.main", "service", n, "--config",
-                               str(cfg)], env=env, stdout=subprocess.DEVNULL,
-                              stderr=open(tmp_path / f"{n}.log", "w"))
-             for n in ("router", "mocap")]
-    try:
-        c = zenoh.Config()
-        c.insert_json5("mode", '"client"')
-        c.insert_json5("scouting/multicast/enabled", "false")
-        c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-        end = time.monotonic() + 20
-        while True:
-            try:
-                s = zenoh.open(c)
-                break
-            except zenoh.ZError:
-                assert time.monotonic() < end
-                time.sleep(0.2)
+    with running_services(cfg, ["router", "mocap"], tmp_path):
+        s = zenoh_client(port)
         poses: list[MocapMsg] = []
         health: list[HealthMsg] = []
         s.declare_subscriber("rw/1/sensor/mocap/*", lambda smp: poses.append(
@@ -85,11 +57,3 @@ extra = {{ rate = "100", rigid_bodies = "{BODIES}" }}
         assert health[-1].counters.get("mocap_lost", 0) == 0
         assert health[-1].state == "ready"
         s.close()
-    finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
