@@ -31,8 +31,11 @@ $(TOOLS): | $(STAMP)
 sitl: $(STAMP)
 	$(BIN)/rockwalk sitl --out runs/sitl
 
+# Two runs: everything but the real-time SITL on two workers, then the SITL walk alone (it runs
+# the services in real time and must not share the cores with other tests).
 test: $(STAMP) $(TOOLS)
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not slow and not sitl"
+	$(BIN)/python -m pytest -q -m "sitl and not slow"
 
 bench: $(STAMP)
 	@for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b --json || exit 1; done
