@@ -39,6 +39,7 @@ class RunLog:
         self.health: dict[tuple[str, int], dict] = {}
         self.robot_states: dict[str, list[dict]] = defaultdict(list)
         self.setpoints: dict[str, int] = defaultdict(int)
+        self.setpoint_rows: dict[str, list[dict]] = defaultdict(list)
         self.topics: dict[str, int] = defaultdict(int)
         self.schemas: dict[str, str] = {}
         self.undecodable = 0
@@ -71,6 +72,7 @@ class RunLog:
                 self.robot_states[t.split("/")[3]].append(d)
             elif t.startswith("rw/1/robot/") and t.endswith("/setpoint"):
                 self.setpoints[t.split("/")[3]] += 1
+                self.setpoint_rows[t.split("/")[3]].append(d)
 
     def motion(self) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(source, t, q (n,5), G (n,3), D (n,3), energy_osc (n,)) of the object."""
@@ -141,6 +143,27 @@ def _amplitudes(t: np.ndarray, phi: np.ndarray, t0: float, t1: float) -> np.ndar
     return np.array(amps)
 
 
+def _tracking_error(states: list[dict], setpoints: list[dict],
+                    max_extrapolation_s: float = 0.1) -> tuple[float | None, int]:
+    """RMS distance (m) of the measured attachment point from the setpoint it was executing
+    (its `sp_seq`), the setpoint carried along its velocity to the state's time (at most
+    `max_extrapolation_s`); holding states are left out. Returns (rms, samples)."""
+    by_seq = {int(s["seq"]): s for s in setpoints if "seq" in s and "position" in s}
+    err = []
+    for st in states:
+        sp = by_seq.get(int(st.get("sp_seq", -1)))
+        if sp is None or st.get("holding") or "position" not in st:
+            continue
+        dt = min(max(float(st["t_meas"]) - float(sp.get("t_pub", st["t_meas"])), 0.0),
+                 max_extrapolation_s)
+        target = np.asarray(sp["position"], float) + dt * np.asarray(
+            sp.get("velocity", [0.0, 0.0, 0.0]), float)
+        err.append(float(np.linalg.norm(np.asarray(st["position"], float) - target)))
+    if not err:
+        return None, 0
+    return float(np.sqrt(np.mean(np.square(err)))), len(err)
+
+
 def analyse(path: str | Path) -> dict[str, Any]:
     """The report dict (KEYS first, then details)."""
     log = RunLog(path)
@@ -192,6 +215,9 @@ def analyse(path: str | Path) -> dict[str, Any]:
                        "rejected": max((s.get("rejected", 0) for s in states), default=0),
                        "travel_m": float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
                        if len(pos) > 1 else 0.0}
+        rms, n = _tracking_error(states, log.setpoint_rows.get(rid, []))
+        robots[rid]["tracking_error_m_rms"] = rms
+        robots[rid]["tracking_samples"] = n
     walk = (t >= t0) & (t <= t1) if len(t) else np.zeros(0, bool)
     phases = []
     for s in log.status:

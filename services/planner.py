@@ -11,6 +11,12 @@ a walking gait aborts to a hold; so does it when a robot's state goes stale (tha
 executing).
 The gait is built at the first valid state with C where it is measured, so a restarted planner
 never moves C back to where the run started.
+
+Workspace edge (`ur` robots, a fixed base): every C target allocated to such a robot is measured
+against its arm's reach shell (firmware_bridge.ur_kinematics.Workspace, in the base frame of the
+robot's calibrated base pose); when the distance drops below the robot's `edge_margin_m` the
+walk is stopped (STOP then RAISE) before the arm would leave its workspace (`edge_action`).
+A robot whose state says not ok (protective or emergency stop, lost link) aborts the gait.
 """
 
 from __future__ import annotations
@@ -48,6 +54,38 @@ def _jsonable(v: Any) -> Any:
     return str(v)
 
 
+WALKING = ("SWING_UP", "WALK", "TIP_FORWARD")
+
+
+def edge_action(phase: str, distance_m: float, margin_m: float) -> str | None:
+    """What the gait must do for a target `distance_m` inside the arm's workspace shell:
+    "stop" (STOP + RAISE) while walking within `margin_m` of the edge, "abort" for a target
+    outside it (distance < 0) in any moving phase, else None."""
+    if not math.isfinite(distance_m) or distance_m < 0.0:
+        return "abort" if phase not in ("IDLE", "ABORT") else None
+    if distance_m < margin_m and phase in WALKING:
+        return "stop"
+    return None
+
+
+class ArmReach:
+    """The reach shell of one fixed-base arm in the world: distance of a point to its edge."""
+
+    def __init__(self, backend: dict[str, Any]) -> None:
+        from firmware_bridge import ur_kinematics as K
+        from firmware_bridge.robots.ur import BasePose
+
+        self.base = BasePose.from_config(backend)
+        self.workspace = K.Workspace(K.get_model(str(backend.get("model", "ur10"))),
+                                     margin=float(backend.get("reach_margin", 0.05)))
+        self.margin_m = float(backend.get("edge_margin_m", 0.15))
+
+    def distance(self, p_world: np.ndarray) -> float:
+        from firmware_bridge.robots.ur import world_to_base
+
+        return float(self.workspace.distance_to_edge(world_to_base(self.base, p_world)))
+
+
 class PlannerService(ServiceBase):
     kind = "planner"
     tick_hz = 50.0
@@ -77,6 +115,10 @@ class PlannerService(ServiceBase):
         Gait(self.obj, self.dep.gait_config(), c_start(self.dep))  # warm the compiled kernels
         self.bus.subscribe(Keys.OBJECT_STATE, self.enqueue)
         self.robot_seen: dict[str, float] = {}
+        self.robot_bad: dict[str, str] = {}
+        self.reach = {s.robot_id: ArmReach(dict(s.params.backend)) for s in self.dep.robots()
+                      if s.robot_type == "ur"}
+        self.edge_stopped = False
         for r in self.team.robots:
             self.bus.subscribe(Keys.robot_state(r.id), self._on_robot)
         for cmd in COMMANDS:
@@ -92,6 +134,10 @@ class PlannerService(ServiceBase):
     def _on_robot(self, key: str, msg) -> None:
         """Robot liveness only: a dict write on the zenoh thread, nothing queued."""
         self.robot_seen[msg.robot_id] = time.monotonic()
+        if not msg.ok:
+            self.robot_bad[msg.robot_id] = msg.mode
+        else:
+            self.robot_bad.pop(msg.robot_id, None)
 
     def _abort(self, now: float, reason: str) -> None:
         if self.gait is not None and str(self.gait.phase) not in ("IDLE", "ABORT"):
@@ -137,6 +183,21 @@ class PlannerService(ServiceBase):
         force = force_at_c(self.obj, state.q, state.qd, lam)
         targets = allocate(self.team, c, force, heading_from_psi(state.psi), g_point=state.G)
         self.seq += 1
+        phase = str(self.gait.phase)
+        for tg in targets:
+            arm = self.reach.get(tg.id)
+            if arm is None:
+                continue
+            d = arm.distance(np.asarray(tg.position, float))
+            act = edge_action(phase, d, arm.margin_m)
+            if act == "stop" and not self.edge_stopped:
+                self.edge_stopped = True
+                self.log.warning("%s: C target %.3f m from the workspace edge: stop and raise",
+                                 tg.id, d)
+                self.gait.command("stop", now)
+                self.count("edge_stops")
+            elif act == "abort":
+                self._abort(now, f"{tg.id}: C target outside the workspace ({d:.3f} m)")
         phase = str(self.gait.phase)
         for tg in targets:
             pos, vel = np.asarray(tg.position, float), np.asarray(tg.velocity, float)
@@ -198,6 +259,8 @@ class PlannerService(ServiceBase):
             seen = self.robot_seen.get(r.id)
             if seen is not None and now - seen > self.p.stale_s:
                 self._abort(now, f"robot {r.id} state stale ({now - seen:.2f} s)")
+            if r.id in self.robot_bad:
+                self._abort(now, f"robot {r.id} not ok ({self.robot_bad[r.id]})")
         if now - self.t_status >= 1.0 / self.p.status_hz:
             self.t_status = now
             st = self.gait.status()

@@ -6,6 +6,11 @@ deadline is dropped (deadline miss); a NaN or out-of-fence or too-fast setpoint 
 counted, it never reaches the backend; the staleness watchdog holds after `hold_after_s`
 without a fresh setpoint and finishes (land / stop) after `finish_after_s`; after finishing, the
 robot ignores setpoints until its service restarts.
+
+A backend other than `sim` (a real arm, e.g. `ur`) is connected with retries for up to
+`connect_timeout_s` (its controller may still be starting) and then moved to its start position
+with `prepare()` (a blocking move, up to `prepare_timeout_s`) before the first state is
+published: the gait starts from where the arm really is. Backend config keys, both optional.
 """
 
 from __future__ import annotations
@@ -57,9 +62,48 @@ class RobotService(ServiceBase):
 
     def setup(self) -> None:
         self._loop_thread.start()
-        self.robot = create_robot(self.svc.robot_type, self.robot_id, self.backend_config())
-        self._call(self.robot.connect(), timeout=30.0)
+        cfg = self.backend_config()
+        if self.svc.robot_type == "sim":
+            self.robot = create_robot(self.svc.robot_type, self.robot_id, cfg)
+            self._call(self.robot.connect(), timeout=30.0)
+        else:
+            self._connect_and_prepare(cfg)
         self.bus.subscribe(Keys.setpoint(self.robot_id), self.enqueue)
+
+    def _connect_and_prepare(self, cfg: dict[str, Any]) -> None:
+        from services.layout import initial_robot_positions
+
+        t_end = time.monotonic() + float(cfg.get("connect_timeout_s", 90.0))
+        if cfg.get("sitl_emulator"):  # SITL: connect to the sim service's emulator, no other
+            from services.sim import UR_READY
+
+            ready = self.dep.run_dir / UR_READY
+            t_wait = time.monotonic() + 330.0
+            while not ready.is_file():
+                if time.monotonic() > t_wait:
+                    raise RobotError(f"{self.robot_id}: the sim service's UR emulator is not up "
+                                     f"({ready} missing); see the sim service's log")
+                time.sleep(0.5)
+            t_end = time.monotonic() + float(cfg.get("connect_timeout_s", 90.0))
+        while True:
+            self.robot = create_robot(self.svc.robot_type, self.robot_id, cfg)
+            try:
+                self._call(self.robot.connect(), timeout=60.0)
+                break
+            except (RobotError, TimeoutError) as e:
+                if time.monotonic() > t_end:
+                    raise
+                self.log.info("controller not reachable yet (%s); retrying", e)
+                time.sleep(1.0)
+        start = np.asarray(initial_robot_positions(self.dep)[self.robot_id], float)
+        self.log.info("moving to the start %s", np.round(start, 3).tolist())
+        self._call(self.robot.prepare(Setpoint(position=start)),
+                   timeout=float(cfg.get("prepare_timeout_s", 120.0)))
+        st = self._call(self.robot.state())
+        if not st.ok:
+            raise RobotError(f"{self.robot_id}: not ready after the move to the start "
+                             f"(mode {st.mode})")
+        self.log.info("at the start: %s", np.round(st.position, 3).tolist())
 
     def handle(self, key: str, msg: SetpointMsg) -> None:
         now = time.monotonic()

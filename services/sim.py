@@ -3,13 +3,23 @@
 (`rw/1/robot/<id>/state` through planner.allocation.c_from_robots), publishes the ground truth
 on the sim-only key `rw/1/sim/truth` and emulated sensors on `rw/1/sensor/imu/object` and
 `rw/1/sensor/mocap/object` (the simulated sensor bridges).
+
+Robots of type `ur`: the sim service is their controller too. It starts one UR controller
+emulator per such robot (sim/ur_emulator, in its own process: ur_rtde's constructors hold the
+GIL) on the robot's `host`, with the robot's base pose, under the machine-wide lock of the UR
+standard ports (UR_LOCK). The robot service's `ur` backend reads the emulator's actual TCP over
+RTDE and publishes it as the robot state, so C follows the arm's measured TCP as for any robot;
+the object's force at C goes to the emulator's wrench input (actual_TCP_force).
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
+import socket
 import time
+from typing import Any
 
 import numpy as np
 
@@ -18,6 +28,38 @@ from services.base import ServiceBase
 from services.messages import ImuMsg, Keys, MocapMsg, RobotStateMsg, SimTruthMsg
 from services.viz import _quat
 from sim.world import World
+
+UR_LOCK = "/tmp/rockwalk-ur-emulator.lock"
+UR_PORTS = (30004, 29999, 30003)
+UR_READY = "ur-emulators.ready"  # in the run dir while this service's emulators are up
+
+
+def ur_ports_busy(host: str) -> str | None:
+    """Why the UR standard ports of host cannot be served here, or None if they are free."""
+    for port in UR_PORTS:
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            return (f"{host}:{port} is busy ({e.strerror}): another UR emulator, controller or "
+                    "test run (tests/ur) uses it; stop it and retry")
+        finally:
+            s.close()
+    return None
+
+
+def emulator_kwargs(backend: dict[str, Any]) -> dict[str, Any]:
+    """URControllerEmulator arguments from a `ur` robot's backend config: same host, model and
+    base pose as the robot service uses."""
+    from firmware_bridge.robots.ur import BasePose
+    from firmware_bridge.ur_kinematics import matrix_to_rotvec
+
+    base = BasePose.from_config(backend)
+    return {"host": str(backend.get("host", "127.0.0.1")),
+            "model": str(backend.get("model", "ur10")),
+            "base_position": tuple(float(v) for v in base.position),
+            "base_rotation": tuple(float(v) for v in matrix_to_rotvec(base.rotation))}
 
 
 def _l(v) -> list[float]:
@@ -42,11 +84,81 @@ class SimService(ServiceBase):
         self.t_next = {"truth": 0.0, "imu": 0.0, "mocap": 0.0, "persist": 0.0}
         self._prev_vd: tuple[float, np.ndarray] | None = None
         self.rng = np.random.default_rng(self.p.seed)
+        self.emulators: dict[str, Any] = {}
+        self._lock_file: Any = None
+        self.t_wrench = 0.0
+
+    def _start_emulators(self) -> None:
+        """One UR controller emulator per `ur` robot, under the UR ports lock."""
+        from sim.ur_emulator.process import EmulatorProcess
+
+        urs = [s for s in self.dep.robots() if s.robot_type == "ur"]
+        if not urs:
+            return
+        self._lock_file = open(UR_LOCK, "w")  # noqa: SIM115 - released in teardown
+        t_end = time.monotonic() + 300.0  # a tests/ur run holds it per test: wait our turn
+        while True:
+            try:
+                fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > t_end:
+                    raise RuntimeError(f"the UR emulator lock {UR_LOCK} is held by another run "
+                                       "(tests/ur or another SITL): wait for it") from None
+                time.sleep(0.2)
+        for svc in urs:
+            kw = emulator_kwargs(dict(svc.params.backend))
+            why = ur_ports_busy(kw["host"])
+            if why:
+                raise RuntimeError(f"cannot start the UR emulator of {svc.robot_id}: {why}")
+            emu = EmulatorProcess(**kw, nice=-5).start()
+            self.emulators[svc.robot_id] = emu
+            self.log.info("UR controller emulator for %s on %s (%s, base %s)", svc.robot_id,
+                          kw["host"], kw["model"], kw["base_position"])
+        # the robot services connect only to our emulators (not to another run's)
+        self.ready_file.write_text(json.dumps({"robots": list(self.emulators)}))
+
+    @property
+    def ready_file(self):
+        return self.dep.run_dir / UR_READY
+
+    def _push_wrench(self, t: float) -> None:
+        """The object's force on each UR arm's TCP (world frame) to its emulator, 20 Hz."""
+        if not self.emulators or t < self.t_wrench:
+            return
+        self.t_wrench = t + 0.05
+        from planner.allocation import force_at_c
+
+        w = self.world
+        f = np.asarray(force_at_c(w.obj, w.y[:5], w.y[5:], w.lam), float)
+        share = -f / len(self.robot_ids)  # the robots' force on the object, reversed
+        for rid, emu in self.emulators.items():
+            if rid in self.robot_ids and np.all(np.isfinite(share)):
+                try:
+                    emu.call("set_tcp_wrench_world", share)
+                except (RuntimeError, OSError, EOFError) as e:
+                    self.count("wrench_errors")
+                    self.log.warning("wrench to the %s emulator: %s", rid, e)
+
+    def teardown(self) -> None:
+        for emu in self.emulators.values():
+            try:
+                emu.stop()
+            except Exception as e:  # noqa: BLE001 - stop the others anyway
+                self.log.warning("stopping a UR emulator: %s", e)
+        self.emulators.clear()
+        if self._lock_file is not None:
+            self.ready_file.unlink(missing_ok=True)
+        if self._lock_file is not None:
+            fcntl.flock(self._lock_file, fcntl.LOCK_UN)
+            self._lock_file.close()
+            self._lock_file = None
 
     def setup(self) -> None:
         from planner.allocation import c_from_robots
         from services.layout import q_start, team
 
+        self._start_emulators()
         obj = self.dep.load_object()
         tm = team(self.dep)
         order = [r.id for r in tm.robots]
@@ -131,6 +243,7 @@ class SimService(ServiceBase):
             self.count("behind_ticks")
         w.advance(now, max_steps=int(0.05 * self.p.rate_hz) + 2)
         t = w.t
+        self._push_wrench(t)
         if t >= self.t_next["truth"]:
             self.t_next["truth"] = t + 1.0 / self.p.truth_hz
             tr = w.truth()

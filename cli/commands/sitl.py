@@ -20,7 +20,10 @@ def register(sub) -> None:
     p.add_argument("--setting", default="single-arm-caging",
                    help="single-arm-caging (default), single-quad-caging, dual-arm-cable, "
                         "dual-quad-cable, or a deployment TOML file")
-    p.add_argument("--robot-type", default="sim", help="make every robot this type (sim)")
+    p.add_argument("--robot-type", default="sim",
+                   help="make every robot this type: sim (default) or ur (UR10 arms through "
+                        "ur_rtde against the UR controller emulator; uses the setting's "
+                        "<setting>-ur deployment)")
     p.add_argument("--duration", type=float, default=75.0,
                    help="seconds of walking after the start command (default 75)")
     p.add_argument("--out", default="runs/sitl", help="run directory (default runs/sitl)")
@@ -79,6 +82,24 @@ def wait_planner(session, timeout: float) -> dict:
     raise CliError(f"the planner was not ready within {timeout:.0f} s: {last}")
 
 
+def wait_robots(session, names: list[str], timeout: float) -> None:
+    """Until every named robot service is up (its liveliness token: after connect and, for an
+    arm, after its move to the start)."""
+    from services.bus import Bus
+
+    bus = Bus(session, "sitl")
+    deadline = time.monotonic() + timeout
+    up: list[str] = []
+    while time.monotonic() < deadline:
+        up = bus.alive(timeout=1.0)
+        if all(n in up for n in names):
+            return
+        time.sleep(0.5)
+    missing = [n for n in names if n not in up]
+    raise CliError(f"robot service(s) {missing} not ready within {timeout:.0f} s (connected "
+                   "and at the start?); see the run's launch.log")
+
+
 def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
              verbose: bool = False, kill: list[tuple[float, str]] | None = None,
              progress_cb=None) -> dict:
@@ -93,9 +114,12 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     for old in out.glob("run*.mcap"):
         old.unlink()
     for old in [*out.glob("run.[0-9][0-9][0-9].mcap"), *out.glob("robot-*.json"),
-                *out.glob("sim-world.json")]:
+                *out.glob("sim-world.json"), *out.glob("ur-emulators.ready")]:
         old.unlink()
     src = config_for(setting)
+    variant = CONFIGS / f"{src.stem}-{robot_type}.toml"
+    if robot_type and robot_type != "sim" and src.parent == CONFIGS and variant.is_file():
+        src = variant  # the setting's deployment for this robot type (host, base pose, tcp)
     text = src.read_text()
     if robot_type:
         text = with_robot_type(text, robot_type)
@@ -108,6 +132,7 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
         dep = load_deployment(cfg)
     except ConfigError as e:
         raise CliError(str(e)) from None
+    _check_ur_ports(dep)
     tee = Tee(out / "launch.log", verbose)
     launcher = Launcher(cfg, dep, out=tee, env=env)
     answers: dict = {}
@@ -117,6 +142,10 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
         session = open_session(BusConfig(mode="client", connect=[router]), timeout=20.0)
         try:
             wait_planner(session, 90.0)
+            arms = [s.name for s in dep.services.values()
+                    if s.kind == "robot" and s.robot_type != "sim"]
+            if arms:  # real-arm backends move to the start first (prepare)
+                wait_robots(session, arms, 180.0)
             answers["start"] = call(session, Keys.ctl("planner", "start"), {})
             if not answers["start"].get("ok"):
                 raise CliError(f"the planner refused start: {answers['start']}")
@@ -157,12 +186,48 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     rep["plots"] = [Path(f).name for f in figs]
     rep["setting"] = dep.deployment.setting
     rep["robot_type"] = robot_type or "as configured"
+    for s in dep.robots():
+        rb = rep["robots"].setdefault(s.robot_id, {})
+        rb["type"] = s.robot_type
+        if s.robot_type == "ur":
+            rb["model"] = str(s.params.backend.get("model", "ur10"))
+            rb["host"] = str(s.params.backend.get("host", "127.0.0.1"))
     rep["wall_s"] = time.monotonic() - t_start
     rep["restarts"] = {p.name: p.restarts for p in launcher.procs}
     rep["commands"] = {k: v for k, v in answers.items() if k != "status"}
     (out / "report.json").write_text(json.dumps(_clean(rep), indent=1) + "\n")
     (out / "report.md").write_text(markdown(rep, figs))
     return rep
+
+
+def _check_ur_ports(dep) -> None:
+    """A clear error before launching if the UR emulators could not get their ports."""
+    import fcntl
+
+    from services.sim import UR_LOCK, ur_ports_busy
+
+    hosts = [str(s.params.backend.get("host", "127.0.0.1")) for s in dep.robots()
+             if s.robot_type == "ur"]
+    if not hosts:
+        return
+    t_end = time.monotonic() + 300.0
+    with open(UR_LOCK, "w") as f:
+        while True:  # another run (tests/ur, another SITL) holds it: wait our turn
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > t_end:
+                    raise CliError(f"the UR emulator lock {UR_LOCK} was held by another run "
+                                   "(tests/ur or another SITL) for 5 min; retry later") from None
+                time.sleep(0.5)
+        try:
+            for h in hosts:
+                why = ur_ports_busy(h)
+                if why:
+                    raise CliError(f"cannot run the UR emulator: {why}")
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def _clean(v):
