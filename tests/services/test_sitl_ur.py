@@ -67,12 +67,12 @@ def test_sitl_drives_a_ur10_through_ur_rtde_and_reports_it(tmp_path: Path) -> No
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-@pytest.mark.xfail(strict=True, reason="not walking yet: in SWING_UP the UR10's servo tracking "
-                   "rings and a protective stop aborts the gait (see docs/ur.md)")
+@pytest.mark.xfail(strict=True, reason="rocks but does not walk forward yet: the UR10 servo lag "
+                   "(~5 cm) shifts the tilts' phase (see docs/ur.md, Status)")
 def test_sitl_walks_30_steps_with_a_ur10(tmp_path: Path) -> None:
     pytest.importorskip("rtde_control")
     from cli.commands.sitl import run_sitl
 
     rep = run_sitl("single-arm-caging", "ur", 90.0, tmp_path)
-    assert rep["steps"] >= 30 and not rep["fell"]
+    assert rep["steps"] >= 30 and not rep["fell"] and rep["forward_per_step_m"] > 0.005
     assert rep["robots"]["arm0"]["tracking_error_m_rms"] < 0.05
