@@ -59,8 +59,15 @@ def test_sitl_drives_a_ur10_through_ur_rtde_and_reports_it(tmp_path: Path) -> No
     arm = on_disk["robots"]["arm0"]
     assert arm["type"] == "ur" and arm["model"] == "ur10" and arm["host"] == "127.0.0.1"
     assert arm["tracking_samples"] > 100
-    assert arm["tracking_error_m_rms"] is not None and 0.0 < arm["tracking_error_m_rms"] < 0.1
+    assert arm["tracking_error_m_rms"] is not None and arm["tracking_error_m_rms"] > 0.0
     assert arm["travel_m"] > 0.3  # the tip-forward was executed by the arm
+    # the tip-forward (C 0.43 m along +y, up to 0.27 m/s) is tracked: 2-8 mm rms measured
+    from analysis.report import RunLog, _tracking_error
+
+    log = RunLog(tmp_path / "run.mcap")
+    tip = [sp for sp in log.setpoint_rows["arm0"] if sp.get("phase") == "TIP_FORWARD"]
+    rms, n = _tracking_error(log.robot_states["arm0"], tip)
+    assert n > 100 and rms is not None and rms < 0.02
     assert "TIP_FORWARD" in rep["phases"]
     assert not rep["fell"]
 
