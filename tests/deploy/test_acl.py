@@ -62,43 +62,28 @@ def _wait(cond, timeout=3.0):
         time.sleep(0.02)
 
 
-def test_only_the_planner_gets_setpoints_through(bus):
+@pytest.mark.parametrize("listener,pattern,key,senders,allowed", [
+    # only the planner's setpoints reach a robot
+    ("quad1", "rw/1/robot/*/setpoint", "rw/1/robot/quad1/setpoint",
+     ("operator", "mocap", "planner"), "planner"),
+    # only robots publish robot state
+    ("operator", "rw/1/robot/*/state", "rw/1/robot/quad1/state",
+     ("planner", "mocap", "quad1"), "quad1"),
+    # health is open to every authenticated service
+    ("planner", "rw/1/health/*", "rw/1/health/mocap", ("mocap",), "mocap"),
+], ids=["setpoint", "robot-state", "health"])
+def test_who_may_publish(bus, listener: str, pattern: str, key: str, senders: tuple[str, ...],
+                         allowed: str):
     _, s = bus
     got: list[bytes] = []
-    sub = s["quad1"].declare_subscriber("rw/1/robot/*/setpoint",
-                                        lambda smp: got.append(smp.payload.to_bytes()))
+    sub = s[listener].declare_subscriber(pattern,
+                                         lambda smp: got.append(smp.payload.to_bytes()))
     time.sleep(0.3)
-    for who in ("operator", "mocap", "planner"):
-        s[who].put("rw/1/robot/quad1/setpoint", who.encode())
-    _wait(lambda: b"planner" in got)
+    for who in senders:
+        s[who].put(key, who.encode())
+    _wait(lambda: allowed.encode() in got)
     time.sleep(0.3)
-    assert got == [b"planner"]
-    sub.undeclare()
-
-
-def test_only_robots_publish_robot_state(bus):
-    _, s = bus
-    got: list[bytes] = []
-    sub = s["operator"].declare_subscriber("rw/1/robot/*/state",
-                                           lambda smp: got.append(smp.payload.to_bytes()))
-    time.sleep(0.3)
-    for who in ("planner", "mocap", "quad1"):
-        s[who].put("rw/1/robot/quad1/state", who.encode())
-    _wait(lambda: b"quad1" in got)
-    time.sleep(0.3)
-    assert got == [b"quad1"]
-    sub.undeclare()
-
-
-def test_health_is_open_to_every_authenticated_service(bus):
-    _, s = bus
-    got: list[bytes] = []
-    sub = s["planner"].declare_subscriber("rw/1/health/*",
-                                          lambda smp: got.append(smp.payload.to_bytes()))
-    time.sleep(0.3)
-    s["mocap"].put("rw/1/health/mocap", b"ok")
-    _wait(lambda: got == [b"ok"])
-    assert got == [b"ok"]
+    assert got == [allowed.encode()]
     sub.undeclare()
 
 
