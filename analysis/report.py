@@ -129,6 +129,40 @@ def _latency(log: RunLog) -> np.ndarray:
     return np.array(out)
 
 
+def _latency_hops(log: RunLog) -> dict[str, dict[str, float]]:
+    """Where the latency goes, per executed setpoint (ms, p50/p99): `sim` measurement -> the
+    world's publish, `estimator` -> its state's publish, `planner` -> the setpoint's publish,
+    `robot` -> its arrival at the robot; each hop includes its transport. Only from logs whose
+    messages carry `t_pub`; a setpoint whose measurement has no truth sample skips `sim`."""
+    truth_pub = {round(float(r["t_meas"]), 6): float(r["t_pub"]) for r in log.truth
+                 if r.get("t_pub")}
+    state_pub = {round(float(r["t_meas"]), 6): float(r["t_pub"]) for r in log.state
+                 if r.get("t_pub")}
+    sp_pub = {(rid, int(r["seq"])): float(r["t_pub"]) for rid, rows in log.setpoint_rows.items()
+              for r in rows if "seq" in r and "t_pub" in r}
+    hops: dict[str, list[float]] = {"sim": [], "estimator": [], "planner": [], "robot": []}
+    for rid, states in log.robot_states.items():
+        seen = set()
+        for s in states:
+            seq = int(s.get("sp_seq", -1))
+            if seq < 0 or seq in seen or (rid, seq) not in sp_pub:
+                continue
+            seen.add(seq)
+            k = round(float(s["sp_t_meas"]), 6)
+            t_sp = sp_pub[(rid, seq)]
+            t_state = state_pub.get(k)
+            if t_state is None:
+                continue
+            t_truth = truth_pub.get(k)
+            if t_truth is not None:
+                hops["sim"].append(t_truth - float(s["sp_t_meas"]))
+                hops["estimator"].append(t_state - t_truth)
+            hops["planner"].append(t_sp - t_state)
+            hops["robot"].append(float(s["sp_t_recv"]) - t_sp)
+    return {k: {"p50": float(np.percentile(v, 50) * 1e3), "p99": float(np.percentile(v, 99) * 1e3)}
+            for k, v in hops.items() if v}
+
+
 def _amplitudes(t: np.ndarray, phi: np.ndarray, t0: float, t1: float) -> np.ndarray:
     """|phi| at each extreme of the rocking between t0 and t1 (one per step)."""
     sel = (t >= t0) & (t <= t1)
@@ -198,6 +232,7 @@ def analyse(path: str | Path) -> dict[str, Any]:
         cur = {k: h.get(k, 0) for k in ("msgs_in", "msgs_out", "decode_errors",
                                         "deadline_misses")}
         cur["counters"] = h.get("counters", {})
+        cur["sched"] = h.get("sched", "")
         cur["restarts"] = 0
         if prev is not None:  # restarted: counters of every incarnation add up
             cur["restarts"] = prev["restarts"] + 1
@@ -246,6 +281,7 @@ def analyse(path: str | Path) -> dict[str, Any]:
         "phases": phases,
         "abort_reasons": last_status.get("reasons", []) if last_status else [],
         "latency_samples": int(len(lat)),
+        "latency_hops_ms": _latency_hops(log),
         "health": health,
         "log_complete": log.complete,
         "log_files": [f.name for f in log.files],
@@ -265,6 +301,10 @@ def markdown(report: dict[str, Any], plots: list[str] | None = None) -> str:
     lat = ("n/a" if r["latency_ms_p50"] is None else
            f"p50 {r['latency_ms_p50']:.2f} ms, p99 {r['latency_ms_p99']:.2f} ms "
            f"({r['latency_samples']} setpoints)")
+    hops = r.get("latency_hops_ms") or {}
+    if hops:
+        lat += " — per hop p50/p99: " + ", ".join(
+            f"{k} {v['p50']:.2f}/{v['p99']:.2f}" for k, v in hops.items())
     lines += [f"- latency measurement -> setpoint at the robot: {lat}",
               f"- oscillation energy while walking: {r['energy_osc_mean_j']:.4f} J "
               f"(desired {r['energy_desired_j']})",

@@ -5,7 +5,10 @@
 
 latency: sensor sample (the sim's measurement, t_meas) -> estimator -> planner -> setpoint
 arriving at the robot service, from the message timestamps of a SITL walk of
-single-arm-caging with sim robots (target p99 <= 5 ms). logger: a client publishes N messages
+single-arm-caging with sim robots (target p99 <= 5 ms), as deployed (the latency chain at
+realtime priority, services/sched.py) and, as the same-run baseline, with every service at
+normal priority (`baseline_normal_priority`, `p99_ratio_to_baseline`); `latency_hops_ms`
+splits it into sim / estimator / planner / robot. logger: a client publishes N messages
 reliably (congestion control BLOCK) on 4 keys as fast as it can; the rate is N over the time
 until the logger's health reports all of them written, and the MCAP must hold all N (no drops;
 target >= 20000 msg/s).
@@ -24,12 +27,43 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-def bench_latency(duration: float, out: Path) -> dict:
-    from cli.commands.sitl import run_sitl
+def _all_normal(src: Path, dst: Path) -> Path:
+    """The deployment with every service at the default time-sharing priority (the
+    baseline: what the latency is without services/sched.py)."""
+    import tomllib
 
-    rep = run_sitl("single-arm-caging", "sim", duration, out)
-    return {"latency_ms_p50": rep["latency_ms_p50"], "latency_ms_p99": rep["latency_ms_p99"],
-            "latency_samples": rep["latency_samples"], "sitl_steps": rep["steps"]}
+    import tomli_w
+
+    raw = tomllib.loads(src.read_text())
+    for svc in raw.get("services", {}).values():
+        svc["priority"] = "normal"
+    dst.write_text(tomli_w.dumps(raw))
+    return dst
+
+
+def _sched(rep: dict) -> dict:
+    return {name: h.get("sched", "") for name, h in rep.get("health", {}).items()}
+
+
+def bench_latency(duration: float, out: Path, baseline: bool) -> dict:
+    """The SITL latency as deployed (the chain at realtime priority where the host allows it)
+    and, as the same-run baseline, with every service at normal priority."""
+    from cli.commands.sitl import config_for, run_sitl
+
+    rep = run_sitl("single-arm-caging", "sim", duration, out / "as-deployed")
+    res = {"latency_ms_p50": rep["latency_ms_p50"], "latency_ms_p99": rep["latency_ms_p99"],
+           "latency_samples": rep["latency_samples"], "sitl_steps": rep["steps"],
+           "latency_hops_ms": rep.get("latency_hops_ms", {}), "sched": _sched(rep)}
+    if baseline:
+        (out / "normal").mkdir(parents=True, exist_ok=True)
+        cfg = _all_normal(config_for("single-arm-caging"), out / "normal.toml")
+        base = run_sitl(str(cfg), "sim", duration, out / "normal")
+        res["baseline_normal_priority"] = {
+            "latency_ms_p50": base["latency_ms_p50"], "latency_ms_p99": base["latency_ms_p99"],
+            "latency_hops_ms": base.get("latency_hops_ms", {})}
+        if base["latency_ms_p99"] and rep["latency_ms_p99"]:
+            res["p99_ratio_to_baseline"] = rep["latency_ms_p99"] / base["latency_ms_p99"]
+    return res
 
 
 def bench_logger(n: int, out: Path) -> dict:
@@ -88,13 +122,15 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--duration", type=float, default=25.0, help="SITL walk (s)")
     ap.add_argument("--messages", type=int, default=200_000, help="logger burst size")
+    ap.add_argument("--no-baseline", action="store_true",
+                    help="skip the second SITL walk with every service at normal priority")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="rw-bench-bus-") as tmp:
         tmp = Path(tmp)
         (tmp / "sitl").mkdir()
         (tmp / "logger").mkdir()
         res = bench_logger(args.messages, tmp / "logger")
-        res.update(bench_latency(args.duration, tmp / "sitl"))
+        res.update(bench_latency(args.duration, tmp / "sitl", not args.no_baseline))
     res["targets"] = {"latency_ms_p99": 5.0, "logger_msgs_per_s": 20000.0}
     if args.json:
         print(json.dumps(res))

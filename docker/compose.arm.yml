@@ -6,6 +6,8 @@ x-arm: &arm
   image: rockwalk:0.1.0
   build: {context: .., dockerfile: docker/Dockerfile}
   network_mode: host
+  # SCHED_FIFO for the latency chain without root (services/sched.py, priority = "realtime")
+  ulimits: {rtprio: 20}
   restart: unless-stopped
   environment:
     RW_ROUTER: tcp/${GROUND_STATION:-10.10.0.10}:7447

@@ -7,6 +7,8 @@ x-rockwalk: &rockwalk
   image: rockwalk:0.1.0
   build: {context: .., dockerfile: docker/Dockerfile}
   network_mode: host
+  # SCHED_FIFO for the latency chain without root (services/sched.py, priority = "realtime")
+  ulimits: {rtprio: 20}
   restart: unless-stopped
   environment:
     RW_ROUTER: tcp/127.0.0.1:7447

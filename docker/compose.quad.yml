@@ -8,6 +8,7 @@ services:
     image: rockwalk:0.1.0
     build: {context: .., dockerfile: docker/Dockerfile}
     network_mode: host
+    ulimits: {rtprio: 20}  # SCHED_FIFO without root (services/sched.py)
     restart: unless-stopped
     devices:
       - /dev/ttyAMA0:/dev/ttyAMA0

@@ -9,6 +9,8 @@ x-svc: &svc
   image: rockwalk:0.1.0
   build: {context: .., dockerfile: docker/Dockerfile}
   restart: unless-stopped
+  # SCHED_FIFO for the latency chain without root (services/sched.py, priority = "realtime")
+  ulimits: {rtprio: 20}
   environment:
     RW_ROUTER: tcp/router:7447
     RW_RUN_DIR: /var/lib/rockwalk/runs

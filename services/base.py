@@ -21,6 +21,7 @@ from typing import Any
 from services.bus import Bus, open_session
 from services.config import Deployment, Service
 from services.messages import HealthMsg, Keys
+from services.sched import apply_priority
 
 log = logging.getLogger("rockwalk.service")
 
@@ -43,6 +44,7 @@ class ServiceBase:
     def __init__(self, dep: Deployment, svc: Service) -> None:
         self.dep = dep
         self.svc = svc
+        self.sched = "normal"
         self.name = svc.name
         self.log = logging.getLogger(f"rockwalk.{self.name}")
         self.queue: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
@@ -84,6 +86,7 @@ class ServiceBase:
             counters={**{k: v for k, v in c.items()
                          if k not in ("msgs_in", "msgs_out", "decode_errors")},
                       **self.extra_counters},
+            sched=self.sched,
         )
 
     def publish_health(self) -> None:
@@ -102,6 +105,8 @@ class ServiceBase:
         # zenoh's callback threads need the GIL to enqueue: a short switch interval keeps a
         # busy main thread from delaying them by the default 5 ms (the bus latency's p99)
         sys.setswitchinterval(0.0005)
+        # before the session opens: zenoh's threads inherit the scheduling policy
+        self.sched = apply_priority(self.svc.priority)
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self.request_stop)
             signal.signal(signal.SIGINT, self.request_stop)
@@ -114,8 +119,8 @@ class ServiceBase:
             gc.freeze()
             self.bus.liveliness_token(self.name)
             self.state = "ready"
-            self.log.info("ready (%s, pid %d)", self.svc.backend or self.svc.robot_type or
-                          self.kind, os.getpid())
+            self.log.info("ready (%s, pid %d, scheduling %s)", self.svc.backend or
+                          self.svc.robot_type or self.kind, os.getpid(), self.sched)
             self.publish_health()
             self._loop()
         finally:

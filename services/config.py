@@ -23,6 +23,7 @@ from typing import Any
 import msgspec
 
 from services.bus import DEFAULT_ROUTER, BusConfig
+from services.sched import PriorityError, parse_priority
 
 KINDS = ("router", "sim", "estimator", "planner", "robot", "logger", "mocap", "imu")
 
@@ -169,6 +170,7 @@ class ServiceSection(_S):
     robot_type: str = ""
     robot_id: str = ""
     restart: bool = True
+    priority: str = ""  # services/sched.py: realtime[:N] | normal | background[:N]
     params: dict[str, Any] = msgspec.field(default_factory=dict)
 
 
@@ -182,6 +184,7 @@ class Service:
         self.robot_type = sec.robot_type
         self.robot_id = sec.robot_id
         self.restart = sec.restart
+        self.priority = parse_priority(sec.priority, sec.kind)
         self.params = params
 
 
@@ -332,6 +335,10 @@ def load_deployment(path: str | Path) -> Deployment:
                 raise ConfigError(f"{where}.robot_type: '{sec.robot_type}' is not one of "
                                   f"{', '.join(robot_types())}")
         params = _convert(sec.params, PARAMS[sec.kind], f"{where}.params")
+        try:
+            parse_priority(sec.priority, sec.kind)
+        except PriorityError as e:
+            raise ConfigError(f"{where}.priority: {e}") from None
         services[name] = Service(name, sec, params)
     if not services:
         raise ConfigError(f"{path}: no [services.*] tables")

@@ -62,7 +62,7 @@ class EstimatorService(ServiceBase):
             self.bus.put(Keys.OBJECT_STATE, ObjectStateMsg(
                 t_meas=msg.t_meas, q=msg.q, qd=msg.qd, G=msg.G, D=msg.D, C=msg.C,
                 energy=msg.energy, energy_osc=msg.energy_osc, energy_std=0.0,
-                valid=not msg.fell, source="truth"))
+                valid=not msg.fell, source="truth", t_pub=time.monotonic()))
         elif isinstance(msg, ImuMsg):
             self.est.push_imu(ImuSample(t=msg.t_meas, quat=np.array(msg.quat),
                                         gyro=np.array(msg.gyro), accel=np.array(msg.accel)))
@@ -85,7 +85,8 @@ class EstimatorService(ServiceBase):
         self.bus.put(Keys.OBJECT_STATE, ObjectStateMsg(
             t_meas=t, q=_l(s.q), qd=_l(s.qd), G=_l(s.G), D=_l(s.D), C=_l(s.C),
             energy=float(s.energy), energy_osc=float(s.energy_osc),
-            energy_std=float(s.energy_std), valid=bool(s.valid), source="filter"))
+            energy_std=float(s.energy_std), valid=bool(s.valid), source="filter",
+            t_pub=time.monotonic()))
 
     def tick(self, now: float) -> None:
         if now - self.t_last_in > self.p.stale_s:

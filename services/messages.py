@@ -33,7 +33,9 @@ class Msg(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
 class ObjectStateMsg(Msg):
     """The object's estimated state (paper's q = (x_D, y_D, psi, theta, phi), q_dot), contact
-    point G, disk centre D, control point C, energy E and oscillation energy."""
+    point G, disk centre D, control point C, energy E and oscillation energy. `t_pub`: when
+    its publisher sent it (monotonic; 0 in logs from before it existed), for the latency per
+    hop."""
 
     q: Vec5
     qd: Vec5
@@ -45,6 +47,7 @@ class ObjectStateMsg(Msg):
     energy_std: float = 0.0
     valid: bool = True
     source: str = ""
+    t_pub: float = 0.0
 
 
 class SimTruthMsg(ObjectStateMsg):
@@ -134,6 +137,7 @@ class HealthMsg(Msg):
     decode_errors: int = 0
     deadline_misses: int = 0
     counters: dict[str, int] = msgspec.field(default_factory=dict)
+    sched: str = ""  # the CPU scheduling in effect (services/sched.py)
 
 
 # key pattern -> message type (DESIGN.md §4). `*` is one key chunk.

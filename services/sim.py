@@ -241,7 +241,7 @@ class SimService(ServiceBase):
             w.t = now - self.p.max_lag_s
         if now - w.t > 2.0 / self.tick_hz:
             self.count("behind_ticks")
-        w.advance(now, max_steps=int(0.05 * self.p.rate_hz) + 2)
+        w.advance(now, max_steps=int(0.05 * self.p.rate_hz) + 2, exact=True)
         t = w.t
         self._push_wrench(t)
         if t >= self.t_next["truth"]:
@@ -250,7 +250,8 @@ class SimService(ServiceBase):
             self.bus.put(Keys.SIM_TRUTH, SimTruthMsg(
                 t_meas=t, q=_l(tr["q"]), qd=_l(tr["qd"]), G=_l(tr["G"]), D=_l(tr["D"]),
                 C=_l(tr["C"]), energy=tr["energy"], energy_osc=tr["energy_osc"], valid=True,
-                source="sim", lam=_l(tr["lam"]), fell=tr["fell"], c_robots=_l(tr["c_robots"])))
+                source="sim", lam=_l(tr["lam"]), fell=tr["fell"], c_robots=_l(tr["c_robots"]),
+                t_pub=time.monotonic()))
         if self.imu_model is not None:  # sensor models: their own rates, noise and latency
             y = w.y
             for smp in self.imu_model.sample(t, y):

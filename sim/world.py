@@ -95,10 +95,11 @@ class World:
         v = self.v_obs + a * s
         return np.array([c[0], c[1], v[0], v[1], a[0], a[1]])
 
-    def _refs(self, n: int) -> np.ndarray:
+    def _refs(self, n: int, dt: float | None = None) -> np.ndarray:
         """_ref at t_k, t_k + dt/2, t_k + dt for n steps, vectorised: (n, 3, 6); each time
         extrapolates from the latest observation at or before it (from the history)."""
-        ts = self.t + self.dt * (np.arange(n)[:, None] + np.array([0.0, 0.5, 1.0])[None, :])
+        dt = self.dt if dt is None else dt
+        ts = self.t + dt * (np.arange(n)[:, None] + np.array([0.0, 0.5, 1.0])[None, :])
         if len(self.history) > 1 and ts[0, 0] < self.t_obs:
             ht = np.array([h[0] for h in self.history])
             idx = np.clip(np.searchsorted(ht, ts, side="right") - 1, 0, len(ht) - 1)
@@ -121,19 +122,27 @@ class World:
         refs[..., 4:6] = np.where(stale[..., None], 0.0, a)
         return refs
 
-    def advance(self, t_to: float, max_steps: int = 200) -> int:
-        """Step the DAE up to t_to (at most max_steps steps; returns the number taken)."""
+    def advance(self, t_to: float, max_steps: int = 200, exact: bool = False) -> int:
+        """Step the DAE up to t_to (at most max_steps steps of dt; returns the number taken).
+        exact: end at t_to itself with one shorter last step (the state published is the state
+        now, not up to dt old)."""
         if self.fell:
             self.t = max(self.t, t_to)
             return 0
         n = min(int((t_to - self.t) / self.dt + 1e-6), max_steps)
-        if n <= 0:
+        rest = t_to - self.t - n * self.dt if exact and n < max_steps else 0.0
+        if n <= 0 and rest <= 1e-7:
             return 0
-        refs = self._refs(n)
-        lam = np.empty((n, 4))
         y = self.y.copy()
-        dae.rk4_run(y, self.p, refs, np.zeros(3), self.c_spin, self.dt, np.empty((0, 10)), lam)
-        self.t += n * self.dt
+        lam = np.empty((max(n, 1), 4))
+        if n > 0:
+            dae.rk4_run(y, self.p, self._refs(n), np.zeros(3), self.c_spin, self.dt,
+                        np.empty((0, 10)), lam)
+            self.t += n * self.dt
+        if rest > 1e-7:
+            dae.rk4_run(y, self.p, self._refs(1, rest), np.zeros(3), self.c_spin, rest,
+                        np.empty((0, 10)), lam[-1:])
+            self.t += rest
         self.steps += n
         if not np.all(np.isfinite(y)) or abs(y[3]) > self.fall_nutation:
             self.fell = True

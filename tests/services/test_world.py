@@ -34,6 +34,26 @@ def test_free_rocking_with_c_held_conserves_energy_and_is_symmetric():
     assert np.allclose(w.truth()["C"][:2], c[:2], atol=1e-9)  # C stays where the robot is
 
 
+def test_exact_advance_ends_at_the_requested_time_and_matches_the_fixed_grid():
+    """The sim service advances to `now` itself (a shorter last step), so the state it
+    publishes is not up to dt old; irregular ends change neither the energy nor the motion."""
+    w, c = _world(phi_dot0=0.8)
+    ref, _ = _world(phi_dot0=0.8)
+    for x in (w, ref):
+        x.set_robots(0.0, [c], [np.zeros(3)])
+    e0 = w.truth()["energy"]
+    rng = np.random.default_rng(3)
+    t_end = 2.0
+    while w.t < t_end - 1e-9:
+        t_to = min(w.t + float(rng.uniform(0.0003, 0.0071)), t_end)
+        w.advance(t_to, exact=True)
+        assert w.t == pytest.approx(t_to, abs=1e-12)
+    ref.advance(t_end, max_steps=10_000)
+    assert ref.t == pytest.approx(t_end, abs=1e-9)
+    assert abs(w.truth()["energy"] - e0) < 1e-9 * max(1.0, abs(e0))
+    assert np.allclose(w.y, ref.y, atol=1e-7)  # RK4 at both step patterns: the same motion
+
+
 def test_c_follows_the_robots_and_is_held_when_they_go_silent():
     w, c = _world()
     v = np.array([0.05, 0.0, 0.0])

@@ -1,0 +1,88 @@
+"""services/sched.py: a service's CPU scheduling from its deployment `priority`."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from services.config import ConfigError, load_deployment
+from services.sched import Priority, PriorityError, parse_priority
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize(("text", "kind", "want"), [
+    ("", "planner", Priority("normal")),
+    ("", "logger", Priority("background", 10)),
+    ("realtime", "robot", Priority("realtime", 10)),
+    ("realtime:42", "robot", Priority("realtime", 42)),
+    ("background:5", "logger", Priority("background", 5)),
+    ("normal", "logger", Priority("normal")),
+])
+def test_priority_values(text: str, kind: str, want: Priority) -> None:
+    assert parse_priority(text, kind) == want
+
+
+@pytest.mark.parametrize("text", ["fast", "realtime:0", "realtime:100", "realtime:x",
+                                  "background:20", "normal:3"])
+def test_bad_priorities_are_refused(text: str) -> None:
+    with pytest.raises(PriorityError):
+        parse_priority(text)
+
+
+def test_a_bad_priority_in_a_deployment_names_the_field(tmp_path: Path) -> None:
+    f = tmp_path / "d.toml"
+    f.write_text('[services.planner]\nkind = "planner"\npriority = "urgent"\n')
+    with pytest.raises(ConfigError, match=r"services\.planner\.priority: 'urgent'"):
+        load_deployment(f)
+
+
+def _in_child(code: str) -> str:
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60, check=True).stdout.strip()
+
+
+def test_background_lowers_the_process_and_its_later_threads() -> None:
+    out = _in_child("""
+        import os, threading
+        from services.sched import apply_priority, parse_priority
+        print(apply_priority(parse_priority("background:7")))
+        box = []
+        t = threading.Thread(target=lambda: box.append(os.getpriority(os.PRIO_PROCESS, 0)))
+        t.start(); t.join()
+        print(os.getpriority(os.PRIO_PROCESS, 0), box[0])
+    """).splitlines()
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    assert out[0] == "background:7"
+    assert out[1].split() == [str(min(base + 7, 19))] * 2
+
+
+def test_realtime_is_fifo_when_allowed_and_says_why_when_not() -> None:
+    out = _in_child("""
+        import os, threading
+        from services.sched import apply_priority, parse_priority
+        print(apply_priority(parse_priority("realtime:12")))
+        box = []
+        t = threading.Thread(target=lambda: box.append(os.sched_getscheduler(0)))
+        t.start(); t.join()
+        print(os.sched_getscheduler(0) == os.SCHED_FIFO, box[0] == os.SCHED_FIFO,
+              os.sched_getparam(0).sched_priority)
+    """).splitlines()
+    if out[0] == "realtime:12":
+        assert out[1].split() == ["True", "True", "12"]  # threads started later inherit it
+    else:
+        assert out[0].startswith("normal (realtime refused:") and "CAP_SYS_NICE" in out[0]
+        assert out[1].split()[:2] == ["False", "False"]
+
+
+def test_the_sitl_deployments_put_the_latency_chain_first() -> None:
+    dep = load_deployment(ROOT / "services" / "configs" / "single-arm-caging.toml")
+    by_kind = {s.kind: s.priority.policy for s in dep.services.values()}
+    assert by_kind["logger"] == "background"
+    for kind in ("router", "sim", "estimator", "planner", "robot"):
+        assert by_kind[kind] == "realtime", kind
