@@ -75,6 +75,10 @@ class GaitConfig:
     tilt_mode: str = "model"          # "model": along the model's steepest pumping; "y_g": paper
     tilt_time: float = 0.2            # shortest tilt duration (s); lengthened by the wrench cone
     a_max_robot: float = 15.0         # the robot's largest acceleration of C (m/s^2)
+    c_accel_max: float = 0.0          # > 0: every move of C (tilt, nutation, tip, raise, halt)
+    #                                   is stretched so that the superposed C target stays
+    #                                   within this acceleration (m/s^2) and v_max: for arms
+    #                                   (planner.trajectory.CTrajectory.add_limited); 0: off
     nutation_time: float = 0.3        # duration of a nutation correction (s)
     nutation_gain: float = 1.0        # fraction of the nutation error corrected per middle
     tip_time: float = 3.0             # tip-forward duration (s)
@@ -117,6 +121,8 @@ class GaitConfig:
             raise ValueError(f"tilt_mode must be 'model' or 'y_g', got {self.tilt_mode!r}")
         if not 0.0 <= self.loss_guess < 1.0:
             raise ValueError(f"loss_guess must be in [0, 1), got {self.loss_guess}")
+        if not (self.c_accel_max >= 0 and math.isfinite(self.c_accel_max)):
+            raise ValueError(f"c_accel_max must be >= 0 (0: off), got {self.c_accel_max}")
         for name in ("u_max", "u_stop", "tilt_time", "nutation_time", "tip_time", "raise_time",
                      "v_max", "stale_after"):
             if not getattr(self, name) > 0:
@@ -366,7 +372,7 @@ class Gait:
         if self._phase == "ABORT":
             return
         self.reasons.append(reason)
-        self.traj.halt(t, 0.2)
+        self.traj.halt(t, 0.2, self.cfg.c_accel_max)
         self._set_phase("ABORT", t)
 
     def _position(self) -> np.ndarray:
@@ -442,7 +448,15 @@ class Gait:
         if abs(dist) < 1e-5:
             return
         dur = max(duration, min_jerk_duration(dist, 1e3, self.cfg.v_max))
-        self.traj.add(Move(t, dur, dist * xg, kind=kind))
+        self._add_move(Move(t, dur, dist * xg, kind=kind))
+
+    def _add_move(self, move: Move) -> None:
+        """Add a move of C; with `c_accel_max` set, stretched to keep the superposed target
+        within the robot's acceleration and speed (what an arm can follow)."""
+        if self.cfg.c_accel_max > 0:
+            self.traj.add_limited(move, self.cfg.c_accel_max, self.cfg.v_max)
+        else:
+            self.traj.add(move)
 
     def _measured_energy(self, st: ObjectState) -> float:
         """E_osc at an end of step (dynamics.energy.oscillation_energy, the one definition):
@@ -626,9 +640,11 @@ class Gait:
         direction = -side * dy * yg + dx * xg
         lim = lateral_limits(self.obj, np.asarray(st.q, float), self.cfg.friction)
         a_max = min(lim.symmetric, self.cfg.a_max_robot)
+        if self.cfg.c_accel_max > 0:
+            a_max = min(a_max, self.cfg.c_accel_max)
         t_min = min(self.cfg.tilt_time, 0.4 * self._half_period())
         dur = min_jerk_duration(u, a_max, self.cfg.v_max, t_min)
-        self.traj.add(Move(t, dur, u * direction, kind="tilt"))
+        self._add_move(Move(t, dur, u * direction, kind="tilt"))
 
     def _on_middle(self, ev: StepEvent, st: ObjectState) -> None:
         t = ev.t

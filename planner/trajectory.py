@@ -137,6 +137,36 @@ class CTrajectory:
         self._packed = None
         return move
 
+    def add_limited(self, move: Move, a_max: float, v_max: float = math.inf,
+                    grow: float = 1.12, max_iter: int = 16, samples: int = 48) -> Move:
+        """Add `move`, stretched in time (same t0, delta and start conditions) until the
+        superposed horizontal acceleration of C over its span stays within a_max and the speed
+        within v_max: a robot with a fixed acceleration limit (an arm's drives) can then follow
+        every move, also where a tilt and a nutation correction overlap. The stretch stops
+        after `max_iter` growths (the other moves may hold the peak by themselves)."""
+        if not (a_max > 0 and math.isfinite(a_max)):
+            raise ValueError(f"a_max must be finite and > 0, got {a_max}")
+        m = move
+        for _ in range(max_iter):
+            self.moves.append(m)
+            self._packed = None
+            ts = np.linspace(m.t0, m.t_end, samples)
+            _, v, a = self.eval_many(ts)
+            self.moves.pop()
+            self._packed = None
+            a_pk = float(np.max(np.hypot(a[:, 0], a[:, 1])))
+            v_pk = float(np.max(np.hypot(v[:, 0], v[:, 1])))
+            if a_pk <= a_max * 1.001 and v_pk <= v_max * 1.001:
+                break
+            m = Move(m.t0, m.duration * grow, m.delta, v0=m.v0, a0=m.a0, kind=m.kind)
+        return self.add(m)
+
+    def peak(self, t0: float, t1: float, samples: int = 200) -> tuple[float, float]:
+        """Largest horizontal (speed, acceleration) of C over [t0, t1]."""
+        _, v, a = self.eval_many(np.linspace(t0, t1, samples))
+        return (float(np.max(np.hypot(v[:, 0], v[:, 1]))),
+                float(np.max(np.hypot(a[:, 0], a[:, 1]))))
+
     def _pack(self) -> tuple[np.ndarray, ...]:
         if getattr(self, "_packed", None) is None:
             k = len(self.moves)
@@ -177,12 +207,20 @@ class CTrajectory:
             self.moves = [m for m in self.moves if m.t_end > t]
             self._packed = None
 
-    def halt(self, t: float, duration: float) -> None:
+    def halt(self, t: float, duration: float, a_max: float = 0.0) -> None:
         """Replace every move by one that brings C to rest from its current velocity and
-        acceleration within `duration` (the safe hold of ABORT)."""
+        acceleration within `duration` (the safe hold of ABORT); with a_max > 0 lengthened
+        until its acceleration stays within a_max (unless C already accelerates harder)."""
         p, v, a = self.eval(t)
         self.base = p
         self.moves = []
         self._packed = None
-        stop = v * duration * 0.5
-        self.add(Move(t, duration, stop, v0=v, a0=a, kind="halt"))
+        move = Move(t, duration, v * duration * 0.5, v0=v, a0=a, kind="halt")
+        for _ in range(24 if a_max > 0 else 0):
+            _, _, acc = move.eval_many(np.linspace(t, move.t_end, 48))
+            if float(np.max(np.hypot(acc[:, 0], acc[:, 1]))) <= a_max * 1.001 or \
+                    float(np.hypot(a[0], a[1])) > a_max:  # already beyond: no longer helps
+                break
+            duration *= 1.12
+            move = Move(t, duration, v * duration * 0.5, v0=v, a0=a, kind="halt")
+        self.add(move)

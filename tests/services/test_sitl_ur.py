@@ -35,14 +35,53 @@ def test_ur_deployment_starts_c_inside_the_workspace_and_the_edge_lies_ahead() -
     assert svc.robot_type == "ur"
     arm = ArmReach(dict(svc.params.backend))
     start = np.asarray(initial_robot_positions(dep)["arm0"], float)
-    assert arm.distance(start) > 2 * arm.margin_m
-    # walking along +y (psi = 0) at the start height, rocking +-0.2 m sideways in x, C stays
-    # well inside for a metre and the arm reaches its edge within 2 m
+    assert arm.distance(start) > arm.margin_m + 0.1
+    # walking along +y (psi = 0) at the start height, rocking sideways in x (about [-0.22,
+    # 0.05] m measured), C stays inside for a metre and the arm reaches its edge within 2 m
     ys = np.arange(0.0, 3.0, 0.01)
-    d = np.array([min(arm.distance(start + np.array([x, y, 0.0])) for x in (-0.2, 0.0, 0.2))
+    d = np.array([min(arm.distance(start + np.array([x, y, 0.0])) for x in (-0.22, 0.0, 0.05))
                   for y in ys])
     y_edge = ys[np.argmax(d < arm.margin_m)]
     assert 1.0 < y_edge < 2.0
+
+
+def test_ur_deployment_rocks_c_where_the_arm_moves_it_with_joint_speed_to_spare() -> None:
+    """Up to the edge, the sideways rocking of C (up to ~0.7 m/s with the shaped target)
+    needs less than 70 % of any joint's speed limit on the branch the arm starts on, and the
+    walk's own direction (tip-forward, nutation corrections, <= 0.3 m/s) less than 40 %: the
+    base stands where the rocking is mostly radial with a bent arm (at the former base,
+    beside the path at shoulder height, the elbow needed ~1 of its limit per 0.7 m/s and the
+    servo's overshoot tripped protective stops)."""
+    from firmware_bridge import ur_kinematics as K
+    from firmware_bridge.robot import create_robot
+    from firmware_bridge.robots.ur import base_to_world
+    from sim.ur_emulator.controller import HOME_Q
+
+    dep = load_deployment(CONFIG)
+    (svc,) = dep.robots()
+    robot = create_robot("ur", "arm0", dict(svc.params.backend))
+    start = np.asarray(initial_robot_positions(dep)["arm0"], float)
+    # the branch the arm starts on: prepare()'s moveL from the controller's home
+    home = base_to_world(robot.base, K.fk_pose(robot.model, HOME_Q, robot.tcp)[:3])
+    q = HOME_Q.copy()
+    for s in np.linspace(0.0, 1.0, 25):
+        q = robot.solve(home + s * (start - home), q)
+    worst_x = worst_y = 0.0
+    for y in np.arange(0.0, 1.1, 0.05):
+        for x in (-0.22, 0.0, 0.05):
+            for z in (1.41, 1.50):
+                qp = robot.solve(np.array([x, y, z]), q)
+                j = K.jacobian(robot.model, qp, robot.tcp)
+                for v, worst in (((0.7, 0, 0), "x"), ((0, 0.3, 0), "y")):
+                    qd = np.linalg.lstsq(j, np.array([*v, 0.0, 0.0, 0.0]), rcond=None)[0]
+                    r = float(np.max(np.abs(qd) / np.asarray(robot.model.qd_max)))
+                    if worst == "x":
+                        worst_x = max(worst_x, r)
+                    else:
+                        worst_y = max(worst_y, r)
+            q = robot.solve(np.array([0.0, y, 1.41]), q)
+    assert worst_x < 0.7, worst_x
+    assert worst_y < 0.4, worst_y
 
 
 @pytest.mark.slow
@@ -74,12 +113,21 @@ def test_sitl_drives_a_ur10_through_ur_rtde_and_reports_it(tmp_path: Path) -> No
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-@pytest.mark.xfail(strict=True, reason="rocks but does not walk forward yet: the UR10 servo lag "
-                   "(~5 cm) shifts the tilts' phase (see docs/ur.md, Status)")
-def test_sitl_walks_30_steps_with_a_ur10(tmp_path: Path) -> None:
+def test_sitl_walks_30_steps_with_a_ur10_and_stops_at_the_workspace_edge(tmp_path: Path) -> None:
+    """90 s through ur_rtde: >= 30 walking steps at the amplitude set, forward, tracked within
+    a centimetre; the planner sees the workspace edge coming and stops and raises the object
+    before the run's end (the CLI's final stop finds the gait IDLE), with no abort."""
     pytest.importorskip("rtde_control")
     from cli.commands.sitl import run_sitl
 
     rep = run_sitl("single-arm-caging", "ur", 90.0, tmp_path)
-    assert rep["steps"] >= 30 and not rep["fell"] and rep["forward_per_step_m"] > 0.005
-    assert rep["robots"]["arm0"]["tracking_error_m_rms"] < 0.05
+    assert rep["steps"] >= 30 and not rep["fell"]
+    assert rep["forward_per_step_m"] > 0.005
+    assert abs(rep["amplitude_deg_mean"] - 25.0) < 3.0
+    assert rep["robots"]["arm0"]["tracking_error_m_rms"] < 0.015
+    assert rep["robots"]["arm0"]["rejected"] == 0
+    assert "ABORT" not in rep["phases"]
+    assert rep["phases"][-3:] == ["STOP", "RAISE", "IDLE"]
+    # the stop came from the workspace edge, not from the end of the run
+    assert rep["commands"]["stop"]["ok"] is False
+    assert "nothing to stop" in rep["commands"]["stop"]["error"]
