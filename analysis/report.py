@@ -198,6 +198,25 @@ def _tracking_error(states: list[dict], setpoints: list[dict],
     return float(np.sqrt(np.mean(np.square(err)))), len(err)
 
 
+FLIGHT_ONLY = ("FORMATION", "PRETENSION", "SLACKEN", "LAND", "")
+
+
+def _vehicle(states: list[dict], setpoints: list[dict]) -> dict[str, Any]:
+    """A flying robot's figures (states with thrust_pct, px4): the mean thrust (% of the
+    maximum) while the cables carry the object (executing a gait setpoint, in the air), and
+    how it ended (armed, in the air). Empty for robots without thrust."""
+    if not any(s.get("thrust_pct", -1.0) >= 0.0 for s in states):
+        return {}
+    phase = {int(sp["seq"]): sp.get("phase", "") for sp in setpoints if "seq" in sp}
+    thr = [float(s["thrust_pct"]) for s in states if s.get("thrust_pct", -1.0) >= 0.0
+           and s.get("in_air") and phase.get(int(s.get("sp_seq", -1)), "") not in FLIGHT_ONLY]
+    last = states[-1]
+    return {"thrust_pct_mean": float(np.mean(thr)) if thr else None,
+            "thrust_samples": len(thr),
+            "flew": any(s.get("in_air") for s in states),
+            "final_armed": bool(last.get("armed")), "final_in_air": bool(last.get("in_air"))}
+
+
 def analyse(path: str | Path) -> dict[str, Any]:
     """The report dict (KEYS first, then details)."""
     log = RunLog(path)
@@ -253,6 +272,7 @@ def analyse(path: str | Path) -> dict[str, Any]:
         rms, n = _tracking_error(states, log.setpoint_rows.get(rid, []))
         robots[rid]["tracking_error_m_rms"] = rms
         robots[rid]["tracking_samples"] = n
+        robots[rid].update(_vehicle(states, log.setpoint_rows.get(rid, [])))
     walk = (t >= t0) & (t <= t1) if len(t) else np.zeros(0, bool)
     phases = []
     for s in log.status:

@@ -102,6 +102,7 @@ class PlannerParams(_S):
     stale_s: float = 0.5
     status_hz: float = 5.0
     autostart: bool = False
+    flight: dict[str, Any] = msgspec.field(default_factory=dict)  # planner.flight.FlightConfig
 
 
 class RobotParams(_S):

@@ -88,6 +88,16 @@ class RobotStateMsg(Msg):
     sp_t_meas: float = 0.0
     sp_t_recv: float = 0.0
     rejected: int = 0
+    # vehicle fields (px4; defaults for robots without them): thrust in % of the maximum (-1:
+    # unknown), attitude (w, x, y, z, world frame, FLU body; empty: unknown), armed, in the
+    # air, battery % (-1: unknown), radio link up, the backend's watchdog (track|hold|land|idle)
+    thrust_pct: float = -1.0
+    attitude: list[float] = msgspec.field(default_factory=list)
+    armed: bool = False
+    in_air: bool = False
+    battery_pct: float = -1.0
+    link: bool = True
+    watchdog: str = ""
 
 
 class ImuMsg(Msg):

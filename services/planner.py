@@ -17,6 +17,11 @@ against its arm's reach shell (firmware_bridge.ur_kinematics.Workspace, in the b
 robot's calibrated base pose); when the distance drops below the robot's `edge_margin_m` the
 walk is stopped (STOP then RAISE) before the arm would leave its workspace (`edge_action`).
 A robot whose state says not ok (protective or emergency stop, lost link) aborts the gait.
+
+Flying robots (`px4`): planner.flight.FlightPlan wraps their targets: the slack formation, then
+on `start` the pre-tension ramp (the gait starts once the cables are taut), and after the walk
+(or an abort held `abort_hold_s`) slackening and setpoints of phase LAND, on which the robot
+services land their vehicles. Parameters: the planner's `flight` table (FlightConfig).
 """
 
 from __future__ import annotations
@@ -119,6 +124,17 @@ class PlannerService(ServiceBase):
         self.reach = {s.robot_id: ArmReach(dict(s.params.backend)) for s in self.dep.robots()
                       if s.robot_type == "ur"}
         self.edge_stopped = False
+        self.robot_pos: dict[str, np.ndarray] = {}
+        self.flight = None
+        flyers = {s.robot_id for s in self.dep.robots() if s.robot_type == "px4"}
+        if flyers:
+            from planner.flight import FlightConfig, FlightPlan
+
+            ids = [r.id for r in self.team.robots if r.id in flyers]
+            lengths = [r.cable_length if r.attachment == "cable" else None
+                       for r in self.team.robots if r.id in flyers]
+            self.flight = FlightPlan(ids, lengths, FlightConfig(**dict(self.p.flight)))
+            self.start_pending = False
         for r in self.team.robots:
             self.bus.subscribe(Keys.robot_state(r.id), self._on_robot)
         for cmd in COMMANDS:
@@ -134,6 +150,7 @@ class PlannerService(ServiceBase):
     def _on_robot(self, key: str, msg) -> None:
         """Robot liveness only: a dict write on the zenoh thread, nothing queued."""
         self.robot_seen[msg.robot_id] = time.monotonic()
+        self.robot_pos[msg.robot_id] = msg.position
         if not msg.ok:
             self.robot_bad[msg.robot_id] = msg.mode
         else:
@@ -199,15 +216,40 @@ class PlannerService(ServiceBase):
             elif act == "abort":
                 self._abort(now, f"{tg.id}: C target outside the workspace ({d:.3f} m)")
         phase = str(self.gait.phase)
+        flown = self._flight_targets(now, c.position, targets)
         for tg in targets:
             pos, vel = np.asarray(tg.position, float), np.asarray(tg.velocity, float)
-            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            sp_phase = phase
+            acc = np.zeros(3)
+            if self.flight is not None and tg.id in self.flight.ids:
+                if tg.id not in flown:
+                    continue  # DONE: landed, nothing more to fly
+                pos, vel, acc = flown[tg.id]
+                if self.flight.phase != "TAUT":
+                    sp_phase = self.flight.phase
+            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))
+                    and np.all(np.isfinite(acc))):
                 self.count("nonfinite_targets")  # never put a NaN on the bus
                 continue
             self.bus.put(Keys.setpoint(tg.id), SetpointMsg(
                 t_meas=t_meas, robot_id=tg.id, position=pos.tolist(), velocity=vel.tolist(),
-                acceleration=[0.0, 0.0, 0.0], deadline=now + self.p.deadline_s,
-                t_pub=time.monotonic(), seq=self.seq, phase=phase))
+                acceleration=acc.tolist(), deadline=now + self.p.deadline_s,
+                t_pub=time.monotonic(), seq=self.seq, phase=sp_phase))
+
+    def _flight_targets(self, now: float, c: np.ndarray, targets: list) -> dict:
+        """The flying robots' targets through the flight plan (empty without flying robots);
+        starts the gait once a pending start's pre-tension is done."""
+        if self.flight is None:
+            return {}
+        fl = self.flight
+        fl.on_gait(now, str(self.gait.phase))
+        out = fl.targets(now, c, {tg.id: (tg.position, tg.velocity) for tg in targets},
+                         self.robot_pos, {tg.id: tg.tension_n for tg in targets})
+        if self.start_pending and fl.phase == "TAUT":
+            self.start_pending = False
+            ans = self.gait.command("start", now)
+            self.log.info("cables taut: gait start -> %s", ans)
+        return out
 
     def _publish_events(self, t: float) -> None:
         """New detector events (kind end/middle) and new step records (kind step: what the
@@ -235,8 +277,12 @@ class PlannerService(ServiceBase):
             args = query_args(query)
             if self.gait is None:
                 answer = {"ok": False, "error": "no object state yet: is the estimator up?"}
+            elif self.flight is not None and cmd == "start" and self.flight.phase != "TAUT":
+                answer = self._flight_start(now)
             else:
                 answer = _jsonable(self.gait.command(cmd, now, **args))
+                if self.flight is not None:
+                    answer["flight"] = self.flight.status()
         except (ValueError, TypeError) as e:
             answer = {"ok": False, "error": str(e)}
         (self.log.debug if cmd == "status" else self.log.info)("command %s -> %s", cmd, answer)
@@ -244,6 +290,19 @@ class PlannerService(ServiceBase):
             reply_json(query, answer)
         except Exception as e:  # noqa: BLE001 - the caller may have gone
             self.log.warning("could not answer %s: %s", cmd, e)
+
+    def _flight_start(self, now: float) -> dict:
+        """start with flying robots: pre-tension the cables first, the gait starts when taut."""
+        fl = self.flight
+        missing = [r for r in fl.ids if r not in self.robot_pos]
+        if missing:
+            return {"ok": False, "error": f"no state yet from the vehicle(s) {missing}"}
+        if not fl.pretension(now):
+            return {"ok": False, "error": f"the vehicles are in flight phase {fl.phase}",
+                    "flight": fl.status()}
+        self.start_pending = True
+        self.log.info("start: pre-tensioning the cables (%.1f s)", fl.config.pretension_s)
+        return {"ok": True, "phase": str(self.gait.phase), "flight": fl.status()}
 
     # --- periodic ----------------------------------------------------------------------------
     def tick(self, now: float) -> None:
@@ -264,6 +323,8 @@ class PlannerService(ServiceBase):
         if now - self.t_status >= 1.0 / self.p.status_hz:
             self.t_status = now
             st = self.gait.status()
+            if self.flight is not None:
+                st["flight"] = self.flight.status()
             self.bus.put(Keys.GAIT_STATUS, GaitStatusMsg(
                 t_meas=now, phase=str(self.gait.phase), steps=int(st.get("steps", 0) or 0),
                 data=_jsonable(st)))

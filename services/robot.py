@@ -11,11 +11,20 @@ A backend other than `sim` (a real arm, e.g. `ur`) is connected with retries for
 `connect_timeout_s` (its controller may still be starting) and then moved to its start position
 with `prepare()` (a blocking move, up to `prepare_timeout_s`) before the first state is
 published: the gait starts from where the arm really is. Backend config keys, both optional.
+
+A `px4` vehicle: the service forwards the vehicle's mocap pose (`rw/1/sensor/mocap/<robot_id>`)
+to the backend's `push_mocap` (vision fusion in EKF2: the position estimate, and so arming,
+depend on it), connects (in SITL to the sim service's emulator, whose connection string it
+reads from the run dir), and prepare()s: arm, take off, fly to the start, which for a cable
+robot is its slack formation point (planner.flight.slack_point). A setpoint of phase LAND (the
+planner's flight plan, after slackening) lands it: finish(). The vehicle fields of its state
+(thrust, attitude, armed, in air, battery, link, watchdog) go into RobotStateMsg.
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
 import threading
 import time
 from typing import Any
@@ -63,6 +72,8 @@ class RobotService(ServiceBase):
     def setup(self) -> None:
         self._loop_thread.start()
         cfg = self.backend_config()
+        if self.svc.robot_type == "px4":  # mocap first: connect() waits for a position estimate
+            self.bus.subscribe(Keys.mocap(self.robot_id), self._on_mocap)
         if self.svc.robot_type == "sim":
             self.robot = create_robot(self.svc.robot_type, self.robot_id, cfg)
             self._call(self.robot.connect(), timeout=30.0)
@@ -74,7 +85,10 @@ class RobotService(ServiceBase):
         from services.layout import initial_robot_positions
 
         t_end = time.monotonic() + float(cfg.get("connect_timeout_s", 90.0))
-        if cfg.get("sitl_emulator"):  # SITL: connect to the sim service's emulator, no other
+        if cfg.get("sitl_emulator") and self.svc.robot_type == "px4":
+            cfg["connection"] = self._px4_sitl_connection()
+            t_end = time.monotonic() + float(cfg.get("connect_timeout_s", 90.0))
+        elif cfg.get("sitl_emulator"):  # SITL: connect to the sim service's emulator, no other
             from services.sim import UR_READY
 
             ready = self.dep.run_dir / UR_READY
@@ -96,6 +110,8 @@ class RobotService(ServiceBase):
                 self.log.info("controller not reachable yet (%s); retrying", e)
                 time.sleep(1.0)
         start = np.asarray(initial_robot_positions(self.dep)[self.robot_id], float)
+        if self.svc.robot_type == "px4":
+            start = self._slack_start(start)
         self.log.info("moving to the start %s", np.round(start, 3).tolist())
         self._call(self.robot.prepare(Setpoint(position=start)),
                    timeout=float(cfg.get("prepare_timeout_s", 120.0)))
@@ -104,6 +120,46 @@ class RobotService(ServiceBase):
             raise RobotError(f"{self.robot_id}: not ready after the move to the start "
                              f"(mode {st.mode})")
         self.log.info("at the start: %s", np.round(st.position, 3).tolist())
+
+    def _px4_sitl_connection(self) -> str:
+        """The MAVSDK connection string of this robot's emulator in the sim service (SITL)."""
+        import json
+
+        from services.sim import PX4_READY
+
+        ready = self.dep.run_dir / PX4_READY
+        t_wait = time.monotonic() + 120.0
+        while True:
+            try:
+                conn = json.loads(ready.read_text())["robots"][self.robot_id]
+                break
+            except (OSError, ValueError, KeyError):
+                if time.monotonic() > t_wait:
+                    raise RobotError(f"{self.robot_id}: the sim service's PX4 emulator is not "
+                                     f"up ({ready} missing or without it); see its log") from None
+                time.sleep(0.3)
+        self.log.info("SITL: PX4 emulator of %s on %s", self.robot_id, conn)
+        return str(conn)
+
+    def _slack_start(self, start: np.ndarray) -> np.ndarray:
+        """A cable vehicle's start: its slack formation point (the planner pre-tensions)."""
+        from planner.flight import FlightConfig, slack_point
+        from services.layout import c_start, team
+
+        spec = next(r for r in team(self.dep).robots if r.id == self.robot_id)
+        if spec.attachment != "cable":
+            return start
+        flight = {}
+        for s in self.dep.services.values():
+            if s.kind == "planner":
+                flight = dict(s.params.flight)
+        slack = FlightConfig(**flight).slack_m
+        return slack_point(c_start(self.dep), start, spec.cable_length, slack)
+
+    def _on_mocap(self, key: str, msg) -> None:
+        """The vehicle's mocap pose to the backend (a tuple store, on the zenoh thread)."""
+        if self.robot is not None and hasattr(self.robot, "push_mocap"):
+            self.robot.push_mocap(msg.t_meas, np.array(msg.position), np.array(msg.quat))
 
     def handle(self, key: str, msg: SetpointMsg) -> None:
         now = time.monotonic()
@@ -115,6 +171,15 @@ class RobotService(ServiceBase):
             return
         if self.watchdog == "finished":
             self.count("after_finish")
+            return
+        if msg.phase == "LAND" and self.svc.robot_type != "sim":
+            self.log.info("planner: land")
+            try:
+                self._call(self.robot.finish(), timeout=10.0)
+            except (RobotError, TimeoutError) as e:
+                self.log.warning("landing: %s", e)
+            self.watchdog = "finished"
+            self.count("landings")
             return
         sp = Setpoint(position=np.array(msg.position), velocity=np.array(msg.velocity),
                       acceleration=np.array(msg.acceleration), t_meas=msg.t_meas,
@@ -159,7 +224,7 @@ class RobotService(ServiceBase):
             mode=st.mode, ok=st.ok,
             holding=self.watchdog in ("hold", "finished"),
             sp_seq=sp.seq if sp else -1, sp_t_meas=sp.t_meas if sp else 0.0,
-            sp_t_recv=self.last_sp_recv, rejected=self.rejected,
+            sp_t_recv=self.last_sp_recv, rejected=self.rejected, **_vehicle_fields(st.extras),
         ))
 
     def teardown(self) -> None:
@@ -171,3 +236,21 @@ class RobotService(ServiceBase):
             self._call(self.robot.close())
         finally:
             self.loop.call_soon_threadsafe(self.loop.stop)
+
+
+def _vehicle_fields(extras: dict[str, Any]) -> dict[str, Any]:
+    """RobotStateMsg's vehicle fields from a backend state's extras (px4); none for others."""
+    if "thrust_pct" not in extras:
+        return {}
+
+    def num(k: str) -> float:
+        v = extras.get(k)
+        return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else -1.0
+
+    att = extras.get("attitude_q")
+    att = [float(v) for v in att] if att is not None and len(att) == 4 and all(
+        math.isfinite(v) for v in att) else []
+    return {"thrust_pct": num("thrust_pct"), "attitude": att,
+            "armed": bool(extras.get("armed", False)), "in_air": bool(extras.get("in_air", False)),
+            "battery_pct": num("battery_pct"), "link": bool(extras.get("link", True)),
+            "watchdog": str(extras.get("watchdog", ""))}

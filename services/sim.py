@@ -10,6 +10,16 @@ GIL) on the robot's `host`, with the robot's base pose, under the machine-wide l
 standard ports (UR_LOCK). The robot service's `ur` backend reads the emulator's actual TCP over
 RTDE and publishes it as the robot state, so C follows the arm's measured TCP as for any robot;
 the object's force at C goes to the emulator's wrench input (actual_TCP_force).
+
+Robots of type `px4`: the sim service hosts one PX4 emulator per such robot (sim/px4_emulator,
+threads of this process, on free loopback ports chosen per run; the MAVSDK connection strings
+go to the robot services through the run dir, PX4_READY). The vehicles are the physical
+robots of the world: C follows their true attachment points (vehicle + attachment_offset),
+and the object's load acts on them through the emulators' force hooks
+(sim.px4_emulator.coupling.ObjectLoad: cable tension along the actual cables, or the caging
+force). Their mocap poses go out on `rw/1/sensor/mocap/<robot_id>` (the robot service forwards
+them to EKF2 as vision). Vehicle parameters: the robot backend's `emulator` table
+(sim.px4_emulator.MultirotorParams fields).
 """
 
 from __future__ import annotations
@@ -24,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from dynamics.kinematics import body_rotation, euler_rates_to_body
+from planner.cables import CableError
 from services.base import ServiceBase
 from services.messages import ImuMsg, Keys, MocapMsg, RobotStateMsg, SimTruthMsg
 from services.viz import _quat
@@ -32,6 +43,7 @@ from sim.world import World
 UR_LOCK = "/tmp/rockwalk-ur-emulator.lock"
 UR_PORTS = (30004, 29999, 30003)
 UR_READY = "ur-emulators.ready"  # in the run dir while this service's emulators are up
+PX4_READY = "px4-emulators.json"  # in the run dir: {"robots": {robot_id: connection}}
 
 
 def ur_ports_busy(host: str) -> str | None:
@@ -47,6 +59,17 @@ def ur_ports_busy(host: str) -> str | None:
         finally:
             s.close()
     return None
+
+
+def _free_udp_port() -> int:
+    """A free UDP port on 127.0.0.1 (the MAVSDK client listens there, the emulator sends to
+    it), so two runs or a test never collide."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+    finally:
+        s.close()
 
 
 def emulator_kwargs(backend: dict[str, Any]) -> dict[str, Any]:
@@ -87,6 +110,9 @@ class SimService(ServiceBase):
         self.emulators: dict[str, Any] = {}
         self._lock_file: Any = None
         self.t_wrench = 0.0
+        self.px4: dict[str, Any] = {}  # robot_id -> Px4Emulator (this process's threads)
+        self.px4_load: Any = None
+        self.t_px4_mocap = 0.0
 
     def _start_emulators(self) -> None:
         """One UR controller emulator per `ur` robot, under the UR ports lock."""
@@ -140,7 +166,97 @@ class SimService(ServiceBase):
                     self.count("wrench_errors")
                     self.log.warning("wrench to the %s emulator: %s", rid, e)
 
+    def _start_px4(self, tm) -> None:
+        """One PX4 emulator per `px4` robot, on the ground below its start, coupled to the
+        object through ObjectLoad force hooks; connection strings to PX4_READY."""
+        from services.layout import initial_robot_positions
+        from sim.px4_emulator import MultirotorParams, Px4Emulator
+        from sim.px4_emulator.coupling import Attachment, ObjectLoad
+
+        svcs = {s.robot_id: s for s in self.dep.robots() if s.robot_type == "px4"}
+        if not svcs:
+            return
+        if set(svcs) != set(self.robot_ids):
+            raise RuntimeError("px4 robots in a mixed team are not supported by the SITL world "
+                               f"yet: {sorted(svcs)} of {self.robot_ids}")
+        starts = initial_robot_positions(self.dep)
+        atts = []
+        for r in tm.robots:
+            off = np.asarray(svcs[r.id].params.backend.get("attachment_offset", [0, 0, 0]), float)
+            atts.append(Attachment(r.attachment, off, r.cable_length))
+        self.px4_load = ObjectLoad(atts)
+        conns = {}
+        for i, r in enumerate(tm.robots):
+            be = dict(svcs[r.id].params.backend)
+            ground = np.asarray(starts[r.id], float) - atts[i].offset
+            ground[2] = 0.0
+            port = _free_udp_port()
+            emu = Px4Emulator(port, sysid=1 + i, gps=False, position=ground,
+                              params=MultirotorParams(**dict(be.get("emulator", {}))),
+                              px4_params=dict(be.get("px4_params", {})),
+                              log=lambda m, rid=r.id: self.log.info("[px4 %s] %s", rid, m))
+            emu.set_force_hook(self.px4_load.hook(i))
+            self.px4[r.id] = emu.start()
+            conns[r.id] = f"udpin://127.0.0.1:{port}"
+            self.log.info("PX4 emulator for %s: %s, on the ground at %s", r.id, conns[r.id],
+                          np.round(ground, 3).tolist())
+        tmp = self.px4_ready_file.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"robots": conns}))
+        tmp.replace(self.px4_ready_file)
+
+    @property
+    def px4_ready_file(self):
+        return self.dep.run_dir / PX4_READY
+
+    def _step_px4(self, t: float) -> None:
+        """Couple the vehicles and the object: hooks, C from the true attachment points, the
+        load from the world's force at C; the vehicles' mocap poses at mocap_hz."""
+        if not self.px4:
+            return
+        snaps = [self.px4[r].snapshot() for r in self.robot_ids]
+        vp = [s["position"] for s in snaps]
+        try:
+            self._couple(t, snaps, vp)
+        except CableError as e:  # e.g. the vehicles farther apart than their cables reach
+            self.count("coupling_errors")
+            self.log.warning("vehicle-object coupling: %s", e)
+        if t >= self.t_px4_mocap:
+            self.t_px4_mocap = t + 1.0 / self.p.mocap_hz
+            for r, s in zip(self.robot_ids, snaps, strict=True):
+                self.bus.put(Keys.mocap(r), MocapMsg(t_meas=float(s["t"]), body=r,
+                                                     position=_l(s["position"]),
+                                                     quat=_l(s["quaternion"])))
+
+    def _couple(self, t: float, snaps: list[dict], vp: list[np.ndarray]) -> None:
+        from planner.allocation import force_at_c
+
+        w = self.world
+        load = self.px4_load
+        c = w.truth()["C"]
+        # hooked only in offboard flight (the formation), never while climbing after take-off
+        flying = [s["armed"] and not s["landed"] and s["mode"] != "AUTO.LAND" for s in snaps]
+        load.update_hooks(c, vp, [f and s["mode"] == "OFFBOARD" for f, s in zip(
+            flying, snaps, strict=True)], flying)
+        # C's acceleration is left to the world's differences of C along the vehicles' velocity:
+        # feeding the light vehicles' raw acceleration back into the load is an explicit
+        # added-mass loop that rings
+        for i, (r, s) in enumerate(zip(self.robot_ids, snaps, strict=True)):
+            self.robot_pos[r] = (s["t"], load.attachment_point(i, s["position"]),
+                                 np.asarray(s["velocity"], float), np.zeros(3))
+        self._drive_world()
+        tr = w.truth()
+        F = np.asarray(force_at_c(w.obj, w.y[:5], w.y[5:], w.lam), float)
+        gh = tr["C"] - tr["G"]
+        load.update(tr["C"], F, gh / np.linalg.norm(gh), vp, dt=1.0 / self.tick_hz)
+
     def teardown(self) -> None:
+        for emu in self.px4.values():
+            try:
+                emu.stop()
+            except Exception as e:  # noqa: BLE001 - stop the others anyway
+                self.log.warning("stopping a PX4 emulator: %s", e)
+        self.px4.clear()
+        self.px4_ready_file.unlink(missing_ok=True)
         for emu in self.emulators.values():
             try:
                 emu.stop()
@@ -156,7 +272,7 @@ class SimService(ServiceBase):
 
     def setup(self) -> None:
         from planner.allocation import c_from_robots
-        from services.layout import q_start, team
+        from services.layout import c_start, q_start, team
 
         self._start_emulators()
         obj = self.dep.load_object()
@@ -164,8 +280,13 @@ class SimService(ServiceBase):
         order = [r.id for r in tm.robots]
         self.robot_ids = order
 
+        self._start_px4(tm)
+
         def c_of(positions: list[np.ndarray]) -> np.ndarray:
             hint = self.world.truth()["C"] if self.world is not None else None
+            if self.px4_load is not None:  # emulated vehicles: cables as rods while taut
+                return self.px4_load.c_of(positions, c_start(self.dep) if hint is None
+                                          else hint)
             return np.asarray(c_from_robots(tm, positions, c_hint=hint)[0], float)
 
         c_spin = self.p.c_spin
@@ -189,7 +310,8 @@ class SimService(ServiceBase):
             self.mocap_model = MocapModel(obj, MocapSpec(**self.p.mocap), seed=self.p.seed,
                                           t0=t0)
         for rid in order:
-            self.bus.subscribe(Keys.robot_state(rid), self.enqueue)
+            if rid not in self.px4:  # a px4 vehicle's truth drives the world instead
+                self.bus.subscribe(Keys.robot_state(rid), self.enqueue)
 
     @property
     def state_file(self):
@@ -219,6 +341,10 @@ class SimService(ServiceBase):
     def handle(self, key: str, msg: RobotStateMsg) -> None:
         self.robot_pos[msg.robot_id] = (msg.t_meas, np.array(msg.position),
                                         np.array(msg.velocity), np.array(msg.acceleration))
+        self._drive_world()
+
+    def _drive_world(self) -> None:
+        """C from every robot's latest attachment point, brought to a common time."""
         if all(r in self.robot_pos for r in self.robot_ids):
             t = min(self.robot_pos[r][0] for r in self.robot_ids)
             # each robot brought to the common time t along its own motion
@@ -241,6 +367,7 @@ class SimService(ServiceBase):
             w.t = now - self.p.max_lag_s
         if now - w.t > 2.0 / self.tick_hz:
             self.count("behind_ticks")
+        self._step_px4(now)
         w.advance(now, max_steps=int(0.05 * self.p.rate_hz) + 2, exact=True)
         t = w.t
         self._push_wrench(t)

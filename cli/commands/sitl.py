@@ -21,9 +21,10 @@ def register(sub) -> None:
                    help="single-arm-caging (default), single-quad-caging, dual-arm-cable, "
                         "dual-quad-cable, or a deployment TOML file")
     p.add_argument("--robot-type", default="sim",
-                   help="make every robot this type: sim (default) or ur (UR10 arms through "
-                        "ur_rtde against the UR controller emulator; uses the setting's "
-                        "<setting>-ur deployment)")
+                   help="make every robot this type: sim (default), ur (UR10 arms through "
+                        "ur_rtde against the UR controller emulator) or px4 (quadrotors through "
+                        "MAVSDK against the PX4 emulator); ur/px4 use the setting's "
+                        "<setting>-<type> deployment")
     p.add_argument("--duration", type=float, default=75.0,
                    help="seconds of walking after the start command (default 75)")
     p.add_argument("--out", default="runs/sitl", help="run directory (default runs/sitl)")
@@ -114,7 +115,8 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     for old in out.glob("run*.mcap"):
         old.unlink()
     for old in [*out.glob("run.[0-9][0-9][0-9].mcap"), *out.glob("robot-*.json"),
-                *out.glob("sim-world.json"), *out.glob("ur-emulators.ready")]:
+                *out.glob("sim-world.json"), *out.glob("ur-emulators.ready"),
+                *out.glob("px4-emulators.json")]:
         old.unlink()
     src = config_for(setting)
     variant = CONFIGS / f"{src.stem}-{robot_type}.toml"
@@ -146,6 +148,7 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                     if s.kind == "robot" and s.robot_type != "sim"]
             if arms:  # real-arm backends move to the start first (prepare)
                 wait_robots(session, arms, 180.0)
+            flying = any(s.robot_type == "px4" for s in dep.robots())
             answers["start"] = call(session, Keys.ctl("planner", "start"), {})
             if not answers["start"].get("ok"):
                 raise CliError(f"the planner refused start: {answers['start']}")
@@ -168,6 +171,13 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                     if st.get("phase") in ("IDLE", "ABORT"):
                         break
                     time.sleep(0.5)
+                if flying:  # px4: slacken the cables and land (planner.flight), then disarm
+                    for _ in range(60):
+                        st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
+                        if (st.get("flight") or {}).get("phase") == "DONE":
+                            break
+                        time.sleep(0.5)
+                    time.sleep(8.0)  # the descent (~3 s) and PX4's auto-disarm (2 s)
                 answers["status"] = st
             except (TimeoutError, RuntimeError) as e:
                 answers["stop_error"] = str(e)

@@ -248,6 +248,7 @@ class Px4Emulator:
                 "t": self._t_state,  # the time of the last physics step (the state's time)
                 "position": m.position.copy(),
                 "velocity": m.velocity.copy(),
+                "acceleration": m.acceleration.copy(),
                 "quaternion": m.quaternion(),
                 "thrust_pct": m.thrust_pct,
                 "mode": self.mode,

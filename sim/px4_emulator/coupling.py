@@ -1,0 +1,200 @@
+"""The object's load on emulated vehicles: cable tension or caging force, for a SITL world.
+
+The world (sim.world.World) prescribes C from the robots' attachment points and gives the force
+F the robots must apply at C (planner.allocation.force_at_c of the DAE's multipliers). This
+module turns F into one force per vehicle, along the vehicles' *actual* geometry:
+
+- cable: the taut cables (attachment point at its cable's length from C) share F up to the
+  ground share along GC (planner.cables.solve_tensions on the actual directions); the object
+  pulls each vehicle toward C with its tension. A slack cable carries nothing.
+- caging: the end-effector pushes the object with F, so the vehicle feels -F.
+
+A cable (or the U-shaped end-effector) is *hooked* only once its vehicle has come within reach
+of C (cable: |a - C| <= length - hook_margin_m, slack; caging: within `caging_catch_m`), and
+*released* when the
+vehicle lands or disarms: vehicles take off from the ground far from C and land away from it.
+Until hooked and after release the vehicle neither feels nor moves the object. `c_of` is where
+the world puts C: a taut cable is a rod (bilateral) until the statics would make it push, then
+it is slack until its vehicle pulls it to its length again; so C is a smooth function of the
+vehicles' positions between those events (the world differentiates it for C's velocity).
+
+`force(i, position)` is what an emulator's force hook calls (250 Hz, its own thread); `update`
+is called by the world's tick. Both only swap immutable tuples, so no lock is needed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+TAUT_TOL_M = 0.002  # a slack cable within this of its length becomes taut
+EZ = np.array([0.0, 0.0, 1.0])
+
+
+def signed_tensions(directions: np.ndarray, force: np.ndarray, g_hat: np.ndarray | None
+                    ) -> np.ndarray:
+    """Tensions T (N, signed) with sum T_k u_k = F + s g_hat for a free ground share s (least
+    squares where it is not unique or not exact); a negative T means the cable would push."""
+    cols = [np.asarray(directions, float).T]
+    if g_hat is not None:
+        cols.append(-np.asarray(g_hat, float).reshape(3, 1))
+    K = np.hstack(cols)
+    x = np.linalg.lstsq(K, np.asarray(force, float), rcond=None)[0]
+    return x[: K.shape[1] - (1 if g_hat is not None else 0)]
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """How vehicle i holds C: `cable` of `length` m, or `caging` (C = vehicle + offset);
+    `offset` is the world-frame offset from the vehicle to its attachment point."""
+
+    kind: str
+    offset: np.ndarray
+    length: float = 0.0
+
+
+class ObjectLoad:
+    """Per-vehicle load of the object, for vehicles listed in team order."""
+
+    def __init__(self, attachments: Sequence[Attachment], caging_catch_m: float = 0.03,
+                 tau_s: float = 0.03, push_n: float = 0.2, hook_margin_m: float = 0.05) -> None:
+        for a in attachments:
+            if a.kind not in ("cable", "caging"):
+                raise ValueError(f"attachment kind must be cable or caging, got {a.kind!r}")
+            if a.kind == "cable" and not a.length > 0:
+                raise ValueError(f"cable length must be > 0, got {a.length}")
+        self.att = list(attachments)
+        self.catch_m = caging_catch_m
+        n = len(self.att)
+        self.tau_s = tau_s
+        self.hook_margin_m = hook_margin_m
+        self.push_n = push_n
+        self.hooked = [False] * n
+        self.taut = [False] * n
+        self.released = [False] * n
+        self._c = np.full(3, math.nan)
+        self._tension = np.zeros(n)  # cable tensions (N); caging: unused
+        self._caging_force = np.zeros(3)
+
+    def attachment_point(self, i: int, vehicle_position: np.ndarray) -> np.ndarray:
+        return np.asarray(vehicle_position, float) + self.att[i].offset
+
+    def engaged(self, i: int) -> bool:
+        return self.hooked[i] and not self.released[i]
+
+    def update_hooks(self, c: np.ndarray, vehicle_positions: Sequence[np.ndarray],
+                     can_hook: Sequence[bool], flying: Sequence[bool]) -> None:
+        """Hook each vehicle that may hook (flying the formation) and came within reach of C;
+        release each hooked one that stopped flying (landing, landed or disarmed)."""
+        c = np.asarray(c, float)
+        for i, p in enumerate(vehicle_positions):
+            d = float(np.linalg.norm(self.attachment_point(i, p) - c))
+            a = self.att[i]
+            if not self.hooked[i] and can_hook[i]:
+                # a cable is hooked slack (a margin inside its length), never straight taut
+                reach = a.length - self.hook_margin_m if a.kind == "cable" else self.catch_m
+                if d <= reach:
+                    self.hooked[i] = True
+            elif self.hooked[i] and not flying[i]:
+                self.released[i] = True
+
+    def c_of(self, points: Sequence[np.ndarray], hint: np.ndarray) -> np.ndarray:
+        """Where C is for the vehicles' attachment points: a taut cable is a rod of its length
+        (C on its sphere), so C is the point nearest to `hint` (where the object has C) on the
+        intersection of the taut cables' spheres; a caging vehicle holds C at its point;
+        without either C stays at the hint. Smooth in the points (no slack test inside: the
+        taut/slack state changes only in `update`), so the world can differentiate it."""
+        h = np.asarray(hint, float)
+        cage = [np.asarray(points[i], float) for i, a in enumerate(self.att)
+                if a.kind == "caging" and self.engaged(i)]
+        if cage:
+            return np.mean(cage, axis=0)
+        taut = [i for i in range(len(self.att)) if self.taut[i] and self.engaged(i)]
+        if not taut:
+            return h.copy()
+        if len(taut) == 1:
+            (i,) = taut
+            p = np.asarray(points[i], float)
+            r = h - p
+            n = float(np.linalg.norm(r))
+            return p + self.att[i].length * (r / n if n > 1e-9 else -EZ)
+        i, j = taut[:2]
+        p1, p2 = np.asarray(points[i], float), np.asarray(points[j], float)
+        l1, l2 = self.att[i].length, self.att[j].length
+        d = float(np.linalg.norm(p2 - p1))
+        if d < 1e-9:
+            return h.copy()
+        e = (p2 - p1) / d
+        a = (d * d + l1 * l1 - l2 * l2) / (2 * d)
+        m = p1 + a * e
+        r = math.sqrt(max(l1 * l1 - a * a, 0.0))
+        w = h - m
+        w = w - (w @ e) * e
+        nw = float(np.linalg.norm(w))
+        return m + r * (w / nw if nw > 1e-9 else -EZ)
+
+    def update(self, c: np.ndarray, force_at_c: np.ndarray, g_hat: np.ndarray | None,
+               vehicle_positions: Sequence[np.ndarray], dt: float = 0.005) -> np.ndarray:
+        """New C and force the robots apply at C (world, N). A slack cable becomes taut when
+        its attachment point reaches its length from C; a taut one goes slack when holding C
+        would need it to push (the statics give it a negative tension). The taut cables share
+        F up to the ground share (solve_tensions on the actual directions); the tensions the
+        vehicles feel are low-passed with `tau_s`. Returns the tensions (N)."""
+        c = np.asarray(c, float)
+        F = np.asarray(force_at_c, float)
+        n = len(self.att)
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(F))):
+            return self._tension
+        dirs = {}
+        for i, p in enumerate(vehicle_positions):
+            if not self.engaged(i) or self.att[i].kind != "cable":
+                self.taut[i] = False
+                continue
+            r = self.attachment_point(i, p) - c
+            d = float(np.linalg.norm(r))
+            if d > 1e-6:
+                dirs[i] = r / d
+            if not self.taut[i] and d >= self.att[i].length - TAUT_TOL_M:
+                self.taut[i] = True
+        taut = [i for i in range(n) if self.taut[i] and i in dirs]
+        tension = np.zeros(n)
+        if taut:
+            U = np.array([dirs[i] for i in taut])
+            raw = signed_tensions(U, F, g_hat)  # < 0: the cable would have to push
+            for k, i in enumerate(taut):
+                if raw[k] < -self.push_n:
+                    self.taut[i] = False  # a cable cannot push: it goes slack
+                else:
+                    tension[i] = max(float(raw[k]), 0.0)
+        caging = any(self.engaged(i) and a.kind == "caging" for i, a in enumerate(self.att))
+        k = min(1.0, dt / self.tau_s)
+        self._tension = self._tension + k * (tension - self._tension)
+        self._caging_force = self._caging_force + k * ((-F if caging else 0.0)
+                                                      - self._caging_force)
+        self._c = c.copy()
+        return self._tension.copy()
+
+    def force(self, i: int, vehicle_position: np.ndarray) -> np.ndarray:
+        """The object's force on vehicle i (world, N) at its current position: toward C along
+        its cable while taut, the reaction of the caging force, or zero."""
+        if not self.engaged(i) or not np.all(np.isfinite(self._c)):
+            return np.zeros(3)
+        a = self.att[i]
+        if a.kind == "caging":
+            return self._caging_force.copy()
+        r = self._c - self.attachment_point(i, vehicle_position)
+        d = float(np.linalg.norm(r))
+        if not self.taut[i] or d < 1e-6:
+            return np.zeros(3)
+        return float(self._tension[i]) * r / d
+
+    def hook(self, i: int):
+        """The emulator force hook of vehicle i: `hook(t, position, velocity) -> force`."""
+        def fn(t: float, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+            del t, velocity
+            return self.force(i, position)
+
+        return fn
