@@ -5,7 +5,9 @@
 
 latency: sensor sample (the sim's measurement, t_meas) -> estimator -> planner -> setpoint
 arriving at the robot service, from the message timestamps of a SITL walk of
-single-arm-caging with sim robots (target p99 <= 5 ms), as deployed (the latency chain at
+single-arm-caging with sim robots and the estimator passing the truth through (so the figure
+is the system's, not the emulated sensors' modelled delivery delay) (target p99 <= 5 ms),
+as deployed (the latency chain at
 realtime priority, services/sched.py) and, as the same-run baseline, with every service at
 normal priority (`baseline_normal_priority`, `p99_ratio_to_baseline`); `latency_hops_ms`
 splits it into sim / estimator / planner / robot. logger: a client publishes N messages
@@ -27,16 +29,20 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-def _all_normal(src: Path, dst: Path) -> Path:
-    """The deployment with every service at the default time-sharing priority (the
-    baseline: what the latency is without services/sched.py)."""
+def _variant(src: Path, dst: Path, priority: str | None = None) -> Path:
+    """The deployment with the estimator passing the sim's truth through (the chain's own
+    latency, without the emulated sensors' modelled delivery latency of 8-12 ms) and, for the
+    baseline, every service at `priority`."""
     import tomllib
 
     import tomli_w
 
     raw = tomllib.loads(src.read_text())
     for svc in raw.get("services", {}).values():
-        svc["priority"] = "normal"
+        if svc.get("kind") == "estimator":
+            svc["backend"] = "truth"
+        if priority:
+            svc["priority"] = priority
     dst.write_text(tomli_w.dumps(raw))
     return dst
 
@@ -50,13 +56,14 @@ def bench_latency(duration: float, out: Path, baseline: bool) -> dict:
     and, as the same-run baseline, with every service at normal priority."""
     from cli.commands.sitl import config_for, run_sitl
 
-    rep = run_sitl("single-arm-caging", "sim", duration, out / "as-deployed")
+    src = config_for("single-arm-caging")
+    rep = run_sitl(str(_variant(src, out / "as-deployed.toml")), "sim", duration,
+                   out / "as-deployed")
     res = {"latency_ms_p50": rep["latency_ms_p50"], "latency_ms_p99": rep["latency_ms_p99"],
            "latency_samples": rep["latency_samples"], "sitl_steps": rep["steps"],
            "latency_hops_ms": rep.get("latency_hops_ms", {}), "sched": _sched(rep)}
     if baseline:
-        (out / "normal").mkdir(parents=True, exist_ok=True)
-        cfg = _all_normal(config_for("single-arm-caging"), out / "normal.toml")
+        cfg = _variant(src, out / "normal.toml", priority="normal")
         base = run_sitl(str(cfg), "sim", duration, out / "normal")
         res["baseline_normal_priority"] = {
             "latency_ms_p50": base["latency_ms_p50"], "latency_ms_p99": base["latency_ms_p99"],
