@@ -134,6 +134,36 @@ def heading_from_psi(psi: float) -> float:
     return psi + math.pi / 2
 
 
+class FormationHeading:
+    """The heading a cable formation is oriented by: the lean heading (heading_from_psi),
+    slowly followed. The precession rocks with every step and is undefined near upright; a
+    formation turned with it swings its anchors about C, and when C follows the anchors (the
+    robots really hold the cables) that swing twists the object and feeds back into psi
+    (the tip-forward from upright diverges in spin). So the heading is held while the
+    nutation is below `min_nutation` and otherwise follows at most `max_rate` (rad/s) through
+    a first-order lag of `tau` seconds: a walk turns the formation, a step does not."""
+
+    def __init__(self, heading: float, tau: float = 3.0, max_rate: float = math.radians(10.0),
+                 min_nutation: float = math.radians(10.0)) -> None:
+        self.heading = float(heading)
+        self.tau = tau
+        self.max_rate = max_rate
+        self.min_nutation = min_nutation
+        self.t: float | None = None
+
+    def update(self, t: float, psi: float, nutation: float) -> float:
+        """The formation heading at time t for the object's precession and nutation."""
+        dt = 0.0 if self.t is None else max(t - self.t, 0.0)
+        self.t = t
+        if not (math.isfinite(psi) and math.isfinite(nutation)) or nutation < self.min_nutation:
+            return self.heading
+        err = math.remainder(heading_from_psi(psi) - self.heading, math.tau)
+        step = err * min(dt / self.tau, 1.0) if self.tau > 0 else err
+        step = max(-self.max_rate * dt, min(self.max_rate * dt, step))
+        self.heading = math.remainder(self.heading + step, math.tau)
+        return self.heading
+
+
 def force_at_c(obj: ObjectModel, q: np.ndarray, qd: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """3-vector force the robots apply at C (module docstring): lam[2:4] plus the vertical
     load from the moment balance about G. `qd` is accepted for the interface; the force

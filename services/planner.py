@@ -145,6 +145,9 @@ class PlannerService(ServiceBase):
         from planner.gait import Gait
 
         self.gait = Gait(self.obj, self.dep.gait_config(), np.asarray(state.C, float).copy())
+        from planner.allocation import FormationHeading, heading_from_psi
+
+        self.formation = FormationHeading(heading_from_psi(state.psi))
         self.log.info("gait ready, C at %s", np.round(state.C, 3).tolist())
 
     def _on_robot(self, key: str, msg) -> None:
@@ -190,7 +193,7 @@ class PlannerService(ServiceBase):
         self._setpoints(state, m.t_meas, now)
 
     def _setpoints(self, state: ObjectState, t_meas: float, now: float) -> None:
-        from planner.allocation import allocate, force_at_c, heading_from_psi
+        from planner.allocation import allocate, force_at_c
 
         c = self.gait.sample(now)
         y = np.concatenate([state.q, state.qd])
@@ -198,7 +201,8 @@ class PlannerService(ServiceBase):
                         c.acceleration[0], c.acceleration[1]])
         _, lam = dae.accelerations(y, self.params, ref, np.zeros(3), 0.0, 0.0)
         force = force_at_c(self.obj, state.q, state.qd, lam)
-        targets = allocate(self.team, c, force, heading_from_psi(state.psi), g_point=state.G)
+        heading = self.formation.update(now, state.psi, float(state.q[3]))
+        targets = allocate(self.team, c, force, heading, g_point=state.G)
         self.seq += 1
         phase = str(self.gait.phase)
         for tg in targets:

@@ -196,6 +196,8 @@ class ClosedLoopSim:
             self._alloc = allocation
             self.team = allocation.team_for_setting(self.scfg.setting, obj,
                                                     math.radians(self.gcfg.nutation))
+            self.formation = allocation.FormationHeading(allocation.heading_from_psi(
+                float(q[2])))
         except ImportError:  # pragma: no cover - before the cables module landed
             if self.scfg.setting not in CAGING:
                 raise ValueError(
@@ -268,7 +270,8 @@ class ClosedLoopSim:
             F = al.force_at_c(self.obj, q, qd, lam)
             tg = al.allocate(self.team, CSample(self.t, cz, np.array([v[0], v[1], 0.0]),
                                                 np.zeros(3)),
-                             F, al.heading_from_psi(float(q[2])), g_point=P["G"])
+                             F, self.formation.update(self.t, float(q[2]), float(q[3])),
+                             g_point=P["G"])
         except ValueError:
             self.alloc_errors += 1
             return
