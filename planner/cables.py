@@ -350,6 +350,32 @@ def _sphere_triple(p: list[np.ndarray], r: list[float]) -> list[np.ndarray]:
     return [base + z * ez, base - z * ez]
 
 
+def locate_c_taut(anchors: np.ndarray, lengths: np.ndarray, hint: np.ndarray
+                  ) -> tuple[np.ndarray, list[bool]]:
+    """C with every cable taut (rigid rods: the object's weight keeps them so, as the
+    closed-loop simulation assumes): the point nearest to `hint` at distance l_k from every
+    anchor p_k (one cable: its sphere; two: the circle of the V; three: the tetrahedron's
+    apex). More than three cables, or no such point: locate_c's slack-capable answer."""
+    P = np.asarray(anchors, float).reshape(-1, 3)
+    L = np.asarray(lengths, float).reshape(-1)
+    h = np.asarray(hint, float).reshape(3)
+    n = P.shape[0]
+    ok = (n == L.shape[0] and bool(np.all(np.isfinite(P))) and bool(np.all(np.isfinite(h)))
+          and bool(np.all(L > 0)))
+    if ok:
+        cands: list[np.ndarray] = []
+        if n == 1:
+            cands = [_nearest_on_sphere(h, P[0], float(L[0]))]
+        elif n == 2:
+            c = _nearest_on_circle(h, P[0], float(L[0]), P[1], float(L[1]))
+            cands = [] if c is None else [c]
+        elif n == 3:
+            cands = _sphere_triple([P[0], P[1], P[2]], [float(x) for x in L])
+        if cands:
+            return min(cands, key=lambda c: float(np.linalg.norm(c - h))), [True] * n
+    return locate_c(P, L, h)
+
+
 def locate_c(anchors: np.ndarray, lengths: np.ndarray, hint: np.ndarray,
              tol: float = 1e-6) -> tuple[np.ndarray, list[bool]]:
     """C as the point of {x : |x - p_k| <= l_k for all k} nearest to `hint` (where the object

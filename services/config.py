@@ -82,6 +82,9 @@ class SimParams(_S):
     mocap: dict[str, Any] = msgspec.field(default_factory=dict)  # sim.sensors.MocapSpec fields
     robot_stale_s: float = 0.1
     fall_nutation_deg: float = 80.0
+    # robots of type sim on cables: rigid (rods, taut: the model of `rockwalk simulate`) or
+    # slack (C anywhere within the cables' reach, nearest to where the object puts it)
+    cables: str = "rigid"
 
 
 class EstimatorParams(_S):
@@ -336,6 +339,8 @@ def load_deployment(path: str | Path) -> Deployment:
                 raise ConfigError(f"{where}.robot_type: '{sec.robot_type}' is not one of "
                                   f"{', '.join(robot_types())}")
         params = _convert(sec.params, PARAMS[sec.kind], f"{where}.params")
+        if sec.kind == "sim" and params.cables not in ("rigid", "slack"):
+            raise ConfigError(f"{where}.params.cables: '{params.cables}' is not rigid or slack")
         try:
             parse_priority(sec.priority, sec.kind)
         except PriorityError as e:

@@ -287,7 +287,8 @@ class SimService(ServiceBase):
             if self.px4_load is not None:  # emulated vehicles: cables as rods while taut
                 return self.px4_load.c_of(positions, c_start(self.dep) if hint is None
                                           else hint)
-            return np.asarray(c_from_robots(tm, positions, c_hint=hint)[0], float)
+            return np.asarray(c_from_robots(tm, positions, c_hint=hint,
+                                            taut=self.p.cables == "rigid")[0], float)
 
         c_spin = self.p.c_spin
         if c_spin < 0:  # from the energy lost per free step, as sim/closedloop calibrates it

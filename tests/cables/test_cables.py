@@ -338,3 +338,31 @@ def test_solver_meets_any_reachable_force_with_no_more_tension(n, angle, tilt, h
     assert np.all(sol.tensions >= 0.1 - 1e-9) and np.all(sol.tensions <= 10.0 + 1e-9)
     assert sol.tensions.sum() <= t_true.sum() + 1e-7
     assert sol.internal_force >= -1e-9
+
+
+def test_taut_cables_hold_c_on_the_v_circle_where_slack_ones_would_let_it_float():
+    """locate_c_taut: rigid rods (the simulate model the SITL world uses for sim robots): C is
+    at each cable's length from its anchor, nearest to where the object puts it; the
+    slack-capable locate_c leaves a hint inside both spheres where it is."""
+    from planner.cables import locate_c, locate_c_taut
+
+    P = np.array([[-0.6, 0.8, 1.6], [0.6, 0.8, 1.6]])
+    L = np.array([1.0, 1.0])
+    hint = np.array([0.05, 0.3, 1.45])  # inside both spheres: both cables would be slack
+    c_slack, taut_slack = locate_c(P, L, hint)
+    assert np.allclose(c_slack, hint) and not any(taut_slack)
+    c, taut = locate_c_taut(P, L, hint)
+    assert all(taut)
+    assert np.allclose(np.linalg.norm(P - c, axis=1), L, atol=1e-12)
+    # nearest to the hint on the circle: the circle's other points are all farther
+    m = P.mean(axis=0)
+    r = math.sqrt(1.0 - 0.6 ** 2)
+    ring = [m + r * np.array([0.0, math.cos(a), math.sin(a)]) for a in np.linspace(0, 6.28, 629)]
+    assert np.linalg.norm(c - hint) <= min(np.linalg.norm(x - hint) for x in ring) + 1e-9
+    # one rod: on its sphere along the hint's direction; three: the tetrahedron apex
+    c1, _ = locate_c_taut(P[:1], L[:1], hint)
+    assert np.linalg.norm(c1 - P[0]) == pytest.approx(1.0)
+    P3 = np.vstack([P, [0.0, -0.4, 1.6]])
+    c3, t3 = locate_c_taut(P3, np.ones(3), np.array([0.0, 0.3, 1.0]))
+    assert all(t3) and np.allclose(np.linalg.norm(P3 - c3, axis=1), 1.0, atol=1e-9)
+    assert c3[2] < 1.6  # the apex below the anchors, nearer the hint
