@@ -198,18 +198,19 @@ def _tracking_error(states: list[dict], setpoints: list[dict],
     return float(np.sqrt(np.mean(np.square(err)))), len(err)
 
 
-FLIGHT_ONLY = ("FORMATION", "PRETENSION", "SLACKEN", "LAND", "")
+CARRYING = ("TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE")  # gait phases on taut cables
 
 
 def _vehicle(states: list[dict], setpoints: list[dict]) -> dict[str, Any]:
     """A flying robot's figures (states with thrust_pct, px4): the mean thrust (% of the
-    maximum) while the cables carry the object (executing a gait setpoint, in the air), and
+    maximum) while the cables carry the object (executing a setpoint of a moving gait phase,
+    in the air; not the flight phases nor ABORT), and
     how it ended (armed, in the air). Empty for robots without thrust."""
     if not any(s.get("thrust_pct", -1.0) >= 0.0 for s in states):
         return {}
     phase = {int(sp["seq"]): sp.get("phase", "") for sp in setpoints if "seq" in sp}
     thr = [float(s["thrust_pct"]) for s in states if s.get("thrust_pct", -1.0) >= 0.0
-           and s.get("in_air") and phase.get(int(s.get("sp_seq", -1)), "") not in FLIGHT_ONLY]
+           and s.get("in_air") and phase.get(int(s.get("sp_seq", -1)), "") in CARRYING]
     last = states[-1]
     return {"thrust_pct_mean": float(np.mean(thr)) if thr else None,
             "thrust_samples": len(thr),

@@ -44,6 +44,7 @@ UR_LOCK = "/tmp/rockwalk-ur-emulator.lock"
 UR_PORTS = (30004, 29999, 30003)
 UR_READY = "ur-emulators.ready"  # in the run dir while this service's emulators are up
 PX4_READY = "px4-emulators.json"  # in the run dir: {"robots": {robot_id: connection}}
+PX4_FAULTS = "px4-faults.json"  # SITL fault injection: {robot_id: {"link": false}} cuts a radio
 
 
 def ur_ports_busy(host: str) -> str | None:
@@ -113,6 +114,8 @@ class SimService(ServiceBase):
         self.px4: dict[str, Any] = {}  # robot_id -> Px4Emulator (this process's threads)
         self.px4_load: Any = None
         self.t_px4_mocap = 0.0
+        self.t_px4_faults = 0.0
+        self._slackened: dict[str, bool] = {}
 
     def _start_emulators(self) -> None:
         """One UR controller emulator per `ur` robot, under the UR ports lock."""
@@ -213,6 +216,7 @@ class SimService(ServiceBase):
         load from the world's force at C; the vehicles' mocap poses at mocap_hz."""
         if not self.px4:
             return
+        self._px4_faults(t)
         snaps = [self.px4[r].snapshot() for r in self.robot_ids]
         vp = [s["position"] for s in snaps]
         try:
@@ -226,6 +230,35 @@ class SimService(ServiceBase):
                 self.bus.put(Keys.mocap(r), MocapMsg(t_meas=float(s["t"]), body=r,
                                                      position=_l(s["position"]),
                                                      quat=_l(s["quaternion"])))
+
+    def _on_px4_setpoint(self, key: str, msg) -> None:
+        """A vehicle told to slacken its cable pays it out: the cable goes slack at once (the
+        rod model would otherwise push C as the vehicle closes in); it tightens again only
+        when pulled to its length. A flag write on the zenoh thread."""
+        if msg.phase in ("SLACKEN", "LAND") and self.px4_load is not None:
+            i = self.robot_ids.index(msg.robot_id)
+            if self.px4_load.taut[i] and not self._slackened.get(msg.robot_id):
+                self._slackened[msg.robot_id] = True
+                self.px4_load.slacken(i)
+
+    def _px4_faults(self, t: float) -> None:
+        """SITL fault injection (tests): the run dir's PX4_FAULTS file, read at 2 Hz, cuts or
+        restores a vehicle's radio link (Px4Emulator.set_link)."""
+        if t < self.t_px4_faults:
+            return
+        self.t_px4_faults = t + 0.5
+        try:
+            faults = json.loads((self.dep.run_dir / PX4_FAULTS).read_text())
+        except (OSError, ValueError):
+            return
+        for rid, f in faults.items() if isinstance(faults, dict) else ():
+            emu = self.px4.get(rid)
+            if emu is not None and isinstance(f, dict) and "link" in f:
+                up = bool(f["link"])
+                if emu.link_up != up:
+                    self.log.warning("fault injection: %s radio link %s", rid,
+                                     "restored" if up else "cut")
+                    emu.set_link(up)
 
     def _couple(self, t: float, snaps: list[dict], vp: list[np.ndarray]) -> None:
         from planner.allocation import force_at_c
@@ -313,6 +346,8 @@ class SimService(ServiceBase):
         for rid in order:
             if rid not in self.px4:  # a px4 vehicle's truth drives the world instead
                 self.bus.subscribe(Keys.robot_state(rid), self.enqueue)
+            else:  # its setpoints only for the slackening (see _on_px4_setpoint)
+                self.bus.subscribe(Keys.setpoint(rid), self._on_px4_setpoint)
 
     @property
     def state_file(self):

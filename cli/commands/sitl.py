@@ -116,7 +116,7 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
         old.unlink()
     for old in [*out.glob("run.[0-9][0-9][0-9].mcap"), *out.glob("robot-*.json"),
                 *out.glob("sim-world.json"), *out.glob("ur-emulators.ready"),
-                *out.glob("px4-emulators.json")]:
+                *out.glob("px4-emulators.json"), *out.glob("px4-faults.json")]:
         old.unlink()
     src = config_for(setting)
     variant = CONFIGS / f"{src.stem}-{robot_type}.toml"

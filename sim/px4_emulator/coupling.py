@@ -74,6 +74,7 @@ class ObjectLoad:
         self.push_n = push_n
         self.hooked = [False] * n
         self.taut = [False] * n
+        self.paid_out = [False] * n
         self.released = [False] * n
         self._c = np.full(3, math.nan)
         self._tension = np.zeros(n)  # cable tensions (N); caging: unused
@@ -140,7 +141,8 @@ class ObjectLoad:
                vehicle_positions: Sequence[np.ndarray], dt: float = 0.005) -> np.ndarray:
         """New C and force the robots apply at C (world, N). A slack cable becomes taut when
         its attachment point reaches its length from C; a taut one goes slack when holding C
-        would need it to push (the statics give it a negative tension). The taut cables share
+        would need it to push (the statics give it a negative tension) or when its vehicle
+        pays it out (`slacken`). The taut cables share
         F up to the ground share (solve_tensions on the actual directions); the tensions the
         vehicles feel are low-passed with `tau_s`. Returns the tensions (N)."""
         c = np.asarray(c, float)
@@ -157,7 +159,10 @@ class ObjectLoad:
             d = float(np.linalg.norm(r))
             if d > 1e-6:
                 dirs[i] = r / d
-            if not self.taut[i] and d >= self.att[i].length - TAUT_TOL_M:
+            if self.paid_out[i] and d < self.att[i].length - self.hook_margin_m:
+                self.paid_out[i] = False  # really slack now: it may tighten again later
+            if not self.taut[i] and not self.paid_out[i] and (
+                    d >= self.att[i].length - TAUT_TOL_M):
                 self.taut[i] = True
         taut = [i for i in range(n) if self.taut[i] and i in dirs]
         tension = np.zeros(n)
@@ -176,6 +181,12 @@ class ObjectLoad:
                                                       - self._caging_force)
         self._c = c.copy()
         return self._tension.copy()
+
+    def slacken(self, i: int) -> None:
+        """Vehicle i pays its cable out (it flies toward C): slack, and it tightens again only
+        after having come `hook_margin_m` inside its length."""
+        self.taut[i] = False
+        self.paid_out[i] = True
 
     def force(self, i: int, vehicle_position: np.ndarray) -> np.ndarray:
         """The object's force on vehicle i (world, N) at its current position: toward C along
@@ -198,3 +209,4 @@ class ObjectLoad:
             return self.force(i, position)
 
         return fn
+

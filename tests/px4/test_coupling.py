@@ -76,6 +76,13 @@ def test_slack_unhooked_and_pushing_cables_carry_nothing() -> None:
     assert load.taut == [True, True]
     load.update(C, -5 * F + np.array([0.0, 3.0, 0.0]), gh, vp)
     assert not all(load.taut)
+    # paid out (slackening): slack although still at its length, until it came really inside
+    load.slacken(1)
+    load.update(C, F, gh, vp)
+    assert not load.taut[1] and np.all(load.force(1, vp[1]) == 0.0)
+    load.update(C, F, gh, closer)
+    load.update(C, F, gh, vp)
+    assert load.taut[1]
     # landing releases the cable
     load.update_hooks(C, vp, [False, False], [False, True])
     assert load.released == [True, False] and not load.engaged(0)
