@@ -32,6 +32,7 @@ class EstimatorService(ServiceBase):
         self.est = None
         self.team = None
         self.robot_pos: dict[str, np.ndarray] = {}
+        self.c_est: np.ndarray | None = None  # the last estimated C (the cables' hint)
         self.t_last_in = time.monotonic()
 
     def setup(self) -> None:
@@ -77,11 +78,15 @@ class EstimatorService(ServiceBase):
             if all(i in self.robot_pos for i in ids):  # C from where the robots are
                 from planner.allocation import c_from_robots
 
-                c, _ = c_from_robots(self.team, [self.robot_pos[i] for i in ids])
+                # cables as taut rods (what the gait relies on), C nearest the estimate
+                c, _ = c_from_robots(self.team, [self.robot_pos[i] for i in ids],
+                                     c_hint=self.c_est, taut=True)
                 self.est.push_control_point(msg.t_meas, np.asarray(c, float))
 
     def _publish(self, t: float) -> None:
         s = self.est.state(t)
+        if s.valid and s.C is not None and np.all(np.isfinite(s.C)):
+            self.c_est = np.asarray(s.C, float)
         self.bus.put(Keys.OBJECT_STATE, ObjectStateMsg(
             t_meas=t, q=_l(s.q), qd=_l(s.qd), G=_l(s.G), D=_l(s.D), C=_l(s.C),
             energy=float(s.energy), energy_osc=float(s.energy_osc),

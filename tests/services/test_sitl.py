@@ -92,3 +92,19 @@ def test_sigkill_of_any_service_mid_walk_is_survived(tmp_path, victim):
         assert "ABORT" in rep["phases"] or (rep["abort_reasons"] == [] and rep["steps"] >= 10)
     else:  # the control path broke: the robot held and the gait stopped safely
         assert "ABORT" in rep["phases"] or holds >= 1, (rep["phases"], rep["health"])
+
+
+@pytest.mark.sitl
+@pytest.mark.slow
+@pytest.mark.parametrize("setting", ["single-quad-caging", "dual-arm-cable", "dual-quad-cable"])
+def test_every_setting_walks_in_sitl_with_the_filter_estimator(tmp_path, setting):
+    """The EKF on the emulated IMU and mocap drives the gait of every setting (the cables as
+    rods); 30 s: about 26 steps at the 40 deg setpoint measured, then STOP and RAISE."""
+    rep = run_sitl(setting, "sim", 30.0, tmp_path)
+    assert not rep["fell"] and rep["abort_reasons"] == [], rep["abort_reasons"]
+    assert rep["steps"] >= 15, rep["phases"]
+    assert rep["amplitude_deg_mean"] == pytest.approx(40.0, abs=2.0)
+    assert rep["amplitude_deg_std"] < 1.5
+    assert rep["net_forward_m"] > 0.1
+    assert "RAISE" in rep["phases"]
+    assert rep["health"]["estimator"]["counters"]["est_imu"] > 1000  # the filter ran on the IMU
