@@ -186,12 +186,16 @@ class SimService(ServiceBase):
         atts = []
         for r in tm.robots:
             off = np.asarray(svcs[r.id].params.backend.get("attachment_offset", [0, 0, 0]), float)
+            if r.attachment == "caging":  # C = vehicle + the team's end-effector offset
+                off = off + r.offset
             atts.append(Attachment(r.attachment, off, r.cable_length))
         self.px4_load = ObjectLoad(atts)
         conns = {}
         for i, r in enumerate(tm.robots):
             be = dict(svcs[r.id].params.backend)
             ground = np.asarray(starts[r.id], float) - atts[i].offset
+            if r.attachment == "caging":  # beside the object, not under it: 1 m behind
+                ground = np.asarray(starts[r.id], float) + np.array([0.0, -1.0, 0.0])
             ground[2] = 0.0
             port = _free_udp_port()
             emu = Px4Emulator(port, sysid=1 + i, gps=False, position=ground,

@@ -7,7 +7,8 @@ module turns F into one force per vehicle, along the vehicles' *actual* geometry
 - cable: the taut cables (attachment point at its cable's length from C) share F up to the
   ground share along GC (planner.cables.solve_tensions on the actual directions); the object
   pulls each vehicle toward C with its tension. A slack cable carries nothing.
-- caging: the end-effector pushes the object with F, so the vehicle feels -F.
+- caging: the U-shaped end-effector slides along the rod, so it pushes the object with F's
+  member without a part along GC (planner.allocation); the vehicle feels the reaction.
 
 A cable (or the U-shaped end-effector) is *hooked* only once its vehicle has come within reach
 of C (cable: |a - C| <= length - hook_margin_m, slack; caging: within `caging_catch_m`), and
@@ -60,7 +61,8 @@ class ObjectLoad:
     """Per-vehicle load of the object, for vehicles listed in team order."""
 
     def __init__(self, attachments: Sequence[Attachment], caging_catch_m: float = 0.03,
-                 tau_s: float = 0.03, push_n: float = 0.2, hook_margin_m: float = 0.05) -> None:
+                 tau_s: float = 0.03, push_n: float = 0.2, hook_margin_m: float = 0.05,
+                 caging_tau_s: float = 0.3) -> None:
         for a in attachments:
             if a.kind not in ("cable", "caging"):
                 raise ValueError(f"attachment kind must be cable or caging, got {a.kind!r}")
@@ -70,6 +72,7 @@ class ObjectLoad:
         self.catch_m = caging_catch_m
         n = len(self.att)
         self.tau_s = tau_s
+        self.caging_tau_s = caging_tau_s
         self.hook_margin_m = hook_margin_m
         self.push_n = push_n
         self.hooked = [False] * n
@@ -175,10 +178,16 @@ class ObjectLoad:
                 else:
                     tension[i] = max(float(raw[k]), 0.0)
         caging = any(self.engaged(i) and a.kind == "caging" for i, a in enumerate(self.att))
+        fh = F  # caging: the end-effector slides along the rod, so it pushes horizontally
+        if g_hat is not None and abs(float(g_hat[2])) > 1e-9:  # (planner.allocation's member)
+            fh = F - (F[2] / float(g_hat[2])) * np.asarray(g_hat, float)
         k = min(1.0, dt / self.tau_s)
         self._tension = self._tension + k * (tension - self._tension)
-        self._caging_force = self._caging_force + k * ((-F if caging else 0.0)
-                                                      - self._caging_force)
+        # the caging reaction, low-passed slower: C rigidly on one light vehicle closes an
+        # explicit added-mass loop (vehicle -> C acceleration -> reaction -> vehicle)
+        kc = min(1.0, dt / self.caging_tau_s)
+        self._caging_force = self._caging_force + kc * ((-fh if caging else 0.0)
+                                                       - self._caging_force)
         self._c = c.copy()
         return self._tension.copy()
 
