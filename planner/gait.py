@@ -96,6 +96,9 @@ class GaitConfig:
     v_max: float = 1.0                # largest speed of C (m/s)
     max_nutation: float = 0.0         # envelope (deg); 0: the target nutation + 20, at most 85
     max_spin: float = 80.0            # envelope (deg)
+    # below this nutation (deg) the spin is not checked: near upright the rotation about the
+    # vertical splits arbitrarily between precession and spin (an estimate's phi wanders there)
+    spin_min_nutation: float = 8.0
     stale_after: float = 0.25         # state older than this at sample time -> ABORT (s)
     slip_time: float = 0.06           # slip or lift-off must last this long to ABORT (s)
     check_contact: bool = True        # judge slip/lift-off from the contact force at G
@@ -389,7 +392,8 @@ class Gait:
         if abs(state.theta) > math.radians(cfg.nutation_envelope) or state.theta < 0:
             self._abort(t, f"nutation {math.degrees(state.theta):.1f} deg out of bounds")
             return False
-        if abs(state.phi) > math.radians(cfg.max_spin):
+        if abs(state.phi) > math.radians(cfg.max_spin) and \
+                state.theta > math.radians(cfg.spin_min_nutation):
             self._abort(t, f"spin {math.degrees(state.phi):.1f} deg out of bounds")
             return False
         self._updates += 1
