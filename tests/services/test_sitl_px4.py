@@ -148,7 +148,7 @@ def test_sitl_walks_20_steps_with_two_quadrotors(tmp_path: Path) -> None:
     pytest.importorskip("mavsdk")
     from cli.commands.sitl import run_sitl
 
-    rep = run_sitl("dual-quad-cable", "px4", 100.0, tmp_path)
+    rep = run_sitl("dual-quad-cable", "px4", 60.0, tmp_path)  # 20 steps fit in 60 s
     assert rep["steps"] >= 20 and not rep["fell"]
     for rid in QUADS:
         assert not rep["robots"][rid]["final_armed"]
