@@ -36,6 +36,13 @@ rate by more than `servo_accel`: after a stall of the stream it ramps instead of
 
 ur_rtde calls block (their constructors even hold the GIL while connecting): one-shot calls
 run in a thread executor, the servo stream and the supervisor in their own threads.
+
+Reconnection never calls into an interface that is being torn down (ur_rtde 1.6.5 crashed in
+its native thread when a servo command met its own reconnect): the supervisor parks the servo
+stream, takes both interfaces away under their locks (every call on the receive interface
+holds `_r_lock`, every call on the control interface `_io_lock` and re-checks that its
+interface is still the current one), disconnects them, and builds fresh ones; the stream
+resumes only after the new control script is configured and the planner's next setpoint.
 """
 
 from __future__ import annotations
@@ -191,6 +198,9 @@ class URRobot(Robot):
         self._c: Any = None  # RTDEControlInterface
         self._lock = threading.RLock()
         self._io_lock = threading.Lock()  # one thread at a time on the control interface
+        self._r_lock = threading.RLock()  # every call on the receive interface
+        self._park = False  # set while the interfaces are replaced: the servo thread idles
+        self._parked = threading.Event()  # the servo thread saw _park
         self._sp: Setpoint | None = None
         self._sp_t = 0.0
         self._q_sp: np.ndarray | None = None  # joints of the last accepted setpoint
@@ -228,13 +238,44 @@ class URRobot(Robot):
         import rtde_receive
 
         r = rtde_receive.RTDEReceiveInterface(self.host)
-        c = rtde_control.RTDEControlInterface(self.host)
-        self._r, self._c = r, c
+        try:
+            c = rtde_control.RTDEControlInterface(self.host)
+        except RuntimeError:
+            self._drop(None, r)
+            raise
+        with self._r_lock, self._io_lock:
+            self._r, self._c = r, c
         self._configure_program()
+
+    def _take_interfaces(self) -> tuple[Any, Any]:
+        """Detach both interfaces (no thread can call into them afterwards): (r, c)."""
+        with self._r_lock, self._io_lock:
+            r, c = self._r, self._c
+            self._r = self._c = None
+        return r, c
+
+    def _drop(self, c: Any, r: Any) -> None:
+        """Disconnect detached interfaces (control first: it stops its script and threads)."""
+        for iface in (c, r):
+            if iface is not None:
+                try:
+                    iface.disconnect()
+                except RuntimeError as e:
+                    log.debug("[%s] disconnect: %s", self.robot_id, e)
+
+    def _rcall(self, name: str, *args: Any) -> Any:
+        """One call on the receive interface; RobotError when there is none (link lost)."""
+        with self._r_lock:
+            r = self._r
+            if r is None:
+                raise RobotError(f"{self.robot_id}: no RTDE link")
+            return getattr(r, name)(*args)
 
     def _configure_program(self) -> None:
         """What every fresh control script needs: our TCP, the controller-side watchdog."""
         with self._io_lock:
+            if self._c is None:
+                raise RobotError(f"{self.robot_id}: no RTDE link")
             if not self._c.setTcp(list(self.tcp)):
                 raise RobotError(f"{self.robot_id}: setTcp refused by the controller")
             if self.watchdog_hz > 0:
@@ -249,7 +290,10 @@ class URRobot(Robot):
         """Joints that put the TCP at p_world, nearest q_near (default: the measured joints);
         KinematicsError if the point is outside the workspace or the joint limits."""
         if q_near is None:
-            q_near = np.asarray(self._r.getActualQ()) if self._r is not None else np.zeros(6)
+            try:
+                q_near = np.asarray(self._rcall("getActualQ"))
+            except RobotError:
+                q_near = np.zeros(6)
         return self.workspace.solve(self.target_pose_base(p_world), q_near, self.tcp)
 
     # ------------------------------------------------------------------ Robot API
@@ -276,7 +320,7 @@ class URRobot(Robot):
         self.limits.check(start)
         p = np.asarray(start.position, dtype=float)
         try:
-            q_now = np.asarray(self._r.getActualQ())
+            q_now = np.asarray(self._rcall("getActualQ"))
             self.workspace.solve(self.target_pose_base(p), q_now, self.tcp)
         except K.KinematicsError as e:
             self._reject(f"start point unreachable: {e}")
@@ -319,8 +363,10 @@ class URRobot(Robot):
         if now > sp.deadline:
             self._reject(f"setpoint expired {now - sp.deadline:.3f} s ago")
         p = np.asarray(sp.position, dtype=float)
-        near = self._q_sp if self._q_sp is not None else (
-            np.asarray(self._r.getActualQ()) if self._r is not None else None)
+        near = self._q_sp
+        if near is None:
+            with contextlib.suppress(RobotError):
+                near = np.asarray(self._rcall("getActualQ"))
         try:
             q = self.solve(p, near)
         except K.KinematicsError as e:
@@ -334,8 +380,12 @@ class URRobot(Robot):
             i = int(np.argmax(ratio))
             self._reject(f"too fast near a singularity: joint {i} would need {abs(qd[i]):.2f} "
                          f"rad/s (> {self.joint_speed_margin:.0%} of {self.model.qd_max[i]:.2f})")
-        if self._r is not None and self._link_ok:
-            tcp_world = base_to_world(self.base, np.asarray(self._r.getActualTCPPose())[:3])
+        tcp = None
+        if self._link_ok:
+            with contextlib.suppress(RobotError):
+                tcp = np.asarray(self._rcall("getActualTCPPose"))
+        if tcp is not None:
+            tcp_world = base_to_world(self.base, tcp[:3])
             jump = float(np.linalg.norm(p - tcp_world))
             if jump > self.max_jump_m:
                 self._reject(f"setpoint {jump:.3f} m away from the TCP (> {self.max_jump_m} m); "
@@ -343,11 +393,11 @@ class URRobot(Robot):
         return q
 
     async def send(self, sp: Setpoint) -> None:
-        if self._c is None:
-            raise RobotError(f"{self.robot_id}: not connected; call connect() first")
         if self.mode in ("protective-stop", "emergency-stop", "link-lost", "recovering",
                          "restarting"):
             self._reject(f"arm not available ({self.mode})")
+        if self._c is None:
+            raise RobotError(f"{self.robot_id}: not connected; call connect() first")
         q = self.check_setpoint(sp)
         with self._lock:
             self._sp = Setpoint(
@@ -395,16 +445,19 @@ class URRobot(Robot):
     def read_state(self) -> RobotState:
         """The latest RTDE state: TCP position/velocity in the world, the rest as extras."""
         now = time.monotonic()
-        r = self._r
-        if r is None:
-            return RobotState(t=now, position=np.full(3, np.nan), velocity=np.full(3, np.nan),
-                              mode=self.mode, ok=False)
-        pose = np.asarray(r.getActualTCPPose())
-        speed = np.asarray(r.getActualTCPSpeed())
-        wrench = np.asarray(r.getActualTCPForce())
-        q = np.asarray(r.getActualQ())
-        qd = np.asarray(r.getActualQd())
-        bits = int(r.getSafetyStatusBits())
+        with self._r_lock:
+            r = self._r
+            if r is None:
+                return RobotState(t=now, position=np.full(3, np.nan),
+                                  velocity=np.full(3, np.nan), mode=self.mode, ok=False)
+            pose = np.asarray(r.getActualTCPPose())
+            speed = np.asarray(r.getActualTCPSpeed())
+            wrench = np.asarray(r.getActualTCPForce())
+            q = np.asarray(r.getActualQ())
+            qd = np.asarray(r.getActualQd())
+            bits = int(r.getSafetyStatusBits())
+            ts = float(r.getTimestamp())
+            status = int(r.getRobotStatus())
         ok = self.mode in ("ready", "servo", "hold") and self._link_ok
         return RobotState(
             t=now,
@@ -422,10 +475,10 @@ class URRobot(Robot):
                 "q": q.tolist(),
                 "qd": qd.tolist(),
                 "speed": float(np.linalg.norm(speed[:3])),
-                "controller_time": float(r.getTimestamp()),
+                "controller_time": ts,
                 "safety_status_bits": bits,
                 "safety": self._safety_text(bits),
-                "program_running": bool(int(r.getRobotStatus()) & BIT_PROGRAM_RUNNING),
+                "program_running": bool(status & BIT_PROGRAM_RUNNING),
                 "counters": dict(self.counters),
                 "last_rejection": self.last_rejection,
             },
@@ -436,25 +489,19 @@ class URRobot(Robot):
         return bool(await self._blocking(self._recover))
 
     async def close(self) -> None:
-        if self._r is None and self._c is None:
-            return
         self._stop.set()
         for th in self._threads:
             await self._blocking(th.join, 10.0)
         alive = [th.name for th in self._threads if th.is_alive()]
         self._threads.clear()
-
-        def shut() -> None:
-            for iface in (self._c, self._r):
-                if iface is not None:
-                    with contextlib.suppress(RuntimeError):
-                        iface.disconnect()
-
-        await self._blocking(shut)
+        r, c = self._take_interfaces()
+        if r is None and c is None:
+            self.mode = "disconnected"
+            return
+        await self._blocking(self._drop, c, r)
         # ur_rtde objects must not be destroyed while a thread may still use them (their
         # destructors join C++ threads): keep them referenced if one of ours is still alive
-        _KEEP_ALIVE.append((self._r, self._c)) if alive else None
-        self._r = self._c = None
+        _KEEP_ALIVE.append((r, c)) if alive else None
         self.mode = "disconnected"
         if alive:
             self._event(f"threads still running at close: {alive}")
@@ -463,7 +510,9 @@ class URRobot(Robot):
     def _safety_text(self, bits: int | None = None) -> str:
         if bits is None:
             try:
-                bits = int(self._r.getSafetyStatusBits()) if self._r is not None else 0
+                bits = int(self._rcall("getSafetyStatusBits"))
+            except RobotError:
+                bits = 0
             except RuntimeError:
                 return "unknown"
         if bits & (BIT_ESTOP | BIT_ROBOT_ESTOP | BIT_SYSTEM_ESTOP):
@@ -477,6 +526,8 @@ class URRobot(Robot):
             return
         try:
             with self._io_lock:
+                if self._c is None:
+                    return
                 self._c.servoStop()
         except RuntimeError as e:
             self._event(f"servoStop failed ({why}): {e}")
@@ -493,6 +544,12 @@ class URRobot(Robot):
         t_sent = 0.0
         while not self._stop.is_set():
             t_next += period
+            if self._park:  # the supervisor replaces the interfaces: touch nothing
+                self._parked.set()
+                t_sent = 0.0
+                time.sleep(period)
+                t_next = time.monotonic()
+                continue
             with self._lock:
                 sp, t_sp, streaming, gen = self._sp, self._sp_t, self._streaming, self._gen
             if not streaming:
@@ -516,7 +573,8 @@ class URRobot(Robot):
             elif c is not None and self._link_ok and self.watchdog_hz > 0:
                 try:
                     with self._io_lock:
-                        c.kickWatchdog()
+                        if c is self._c and not self._park and self._link_alive(c):
+                            c.kickWatchdog()
                 except RuntimeError:
                     pass
             delay = t_next - time.monotonic()
@@ -546,6 +604,10 @@ class URRobot(Robot):
             with self._io_lock:
                 if gen is not None and gen != self._gen:
                     return  # the stream was stopped meanwhile
+                if c is not self._c or self._park:
+                    return  # the interface is being replaced (reconnect)
+                if not self._link_alive(c):
+                    return
                 if self.servo_mode == "servoj":
                     ok = c.servoJ(list(q), 0.5, 0.5, period, self.lookahead_s, self.gain)
                 else:
@@ -562,13 +624,35 @@ class URRobot(Robot):
         else:
             self.counters["servo_failures"] += 1
 
+    def _link_alive(self, c: Any) -> bool:
+        """Whether both RTDE connections are up, checked right before every control call: on a
+        broken socket ur_rtde's own in-call reconnect races its receive thread (a segfault in
+        1.6.5), so a dead link gets no call at all and is handed to the supervisor at once."""
+        try:
+            alive = bool(c.isConnected()) and bool(self._rcall("isConnected"))
+        except (RuntimeError, RobotError):
+            alive = False
+        if not alive and self._link_ok:
+            self._link_ok = False
+            self.counters["link_losses"] += 1
+            with self._lock:
+                self._streaming = False
+                self._gen += 1
+                self._sp = None
+            self.mode = "link-lost"
+            self._event("link lost (RTDE connection closed): streaming stopped, reconnecting")
+        return alive
+
     def _smooth(self, q_des: np.ndarray, step: float) -> np.ndarray:
         """Never stream what the arm cannot follow: the joint target moves at most at
         `servo_speed_frac` of each joint's speed limit and changes its rate by at most
         `servo_accel` rad/s^2. Inactive in normal tracking; after a stall of this thread (a
         late setpoint, a loaded machine) it turns a jump into a ramp instead of a stop."""
         if self._q_cmd is None:
-            q_prev = np.asarray(self._r.getActualQ()) if self._r is not None else q_des
+            try:
+                q_prev = np.asarray(self._rcall("getActualQ"))
+            except (RobotError, RuntimeError):
+                q_prev = q_des
             v_prev = np.zeros(6)
         else:
             q_prev, v_prev = self._q_cmd, self._qd_cmd
@@ -586,18 +670,27 @@ class URRobot(Robot):
         last_loop = time.monotonic()
         while not self._stop.is_set():
             time.sleep(0.02)
-            r = self._r
-            if r is None:
-                continue
             now = time.monotonic()
+            if not self._link_ok and self._r is None and self._c is None:
+                # the interfaces were taken down by a reconnect that failed: try again
+                if now - last_try >= self.reconnect_period_s:
+                    last_try = now
+                    self._reconnect()
+                continue
+            if self._r is None:
+                continue
             if now - last_loop > 0.5 * self.link_timeout_s:
                 # this thread itself was not scheduled: no evidence about the link
                 self._last_ts_change = now
             last_loop = now
             try:
-                connected = bool(r.isConnected())
-                ts = float(r.getTimestamp())
-                bits = int(r.getSafetyStatusBits())
+                with self._r_lock:
+                    r = self._r
+                    if r is None:
+                        continue
+                    connected = bool(r.isConnected())
+                    ts = float(r.getTimestamp())
+                    bits = int(r.getSafetyStatusBits())
             except RuntimeError:
                 connected, ts, bits = False, self._last_ts, 0
             if ts != self._last_ts:
@@ -643,9 +736,9 @@ class URRobot(Robot):
                 self.mode = "hold"
                 self._event("emergency stop released")
             try:
-                running = bool(int(r.getRobotStatus()) & BIT_PROGRAM_RUNNING)
-                powered = int(r.getRobotMode()) == 7  # RUNNING: powered, brakes released
-            except RuntimeError:
+                running = bool(int(self._rcall("getRobotStatus")) & BIT_PROGRAM_RUNNING)
+                powered = int(self._rcall("getRobotMode")) == 7  # RUNNING: powered, no brakes
+            except (RuntimeError, RobotError):
                 running, powered = True, False
             if not running and powered and self.mode in ("ready", "servo", "hold"):
                 # our control script ended under us (the controller's RTDE watchdog, a
@@ -673,8 +766,10 @@ class URRobot(Robot):
                 answers = [str(e)]
             if any("releasing" in a.lower() for a in answers[1:]):
                 time.sleep(0.1)
-                if not int(self._r.getSafetyStatusBits()) & BIT_PROTECTIVE:
-                    unlocked = True
+                with contextlib.suppress(RobotError, RuntimeError):
+                    if not int(self._rcall("getSafetyStatusBits")) & BIT_PROTECTIVE:
+                        unlocked = True
+                if unlocked:
                     break
             time.sleep(0.5)
         if not unlocked:
@@ -684,9 +779,7 @@ class URRobot(Robot):
         try:
             with self._io_lock:
                 ok = bool(self._c.reuploadScript())
-            deadline = time.monotonic() + 5.0
-            while not self._c.isProgramRunning() and time.monotonic() < deadline:
-                time.sleep(0.02)
+            self._wait_program(5.0)
             self._configure_program()
         except (RuntimeError, RobotError) as e:
             self.mode = "protective-stop"
@@ -701,9 +794,7 @@ class URRobot(Robot):
         try:
             with self._io_lock:
                 self._c.reuploadScript()
-            deadline = time.monotonic() + 5.0
-            while not self._c.isProgramRunning() and time.monotonic() < deadline:
-                time.sleep(0.02)
+            self._wait_program(5.0)
             self._configure_program()
         except (RuntimeError, RobotError) as e:
             self._event(f"control script restart failed: {e}")
@@ -713,20 +804,39 @@ class URRobot(Robot):
         self._event("control script restarted")
         return True
 
+    def _wait_program(self, timeout: float) -> None:
+        """Until the control script runs (or timeout), one locked query at a time."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not self._stop.is_set():
+            with self._io_lock:
+                if self._c is None or self._c.isProgramRunning():
+                    return
+            time.sleep(0.02)
+
     def _reconnect(self) -> None:
+        """Fresh RTDE interfaces after a lost link: park the servo stream, detach and
+        disconnect the old interfaces (no thread calls into them any more), build new ones
+        (which upload a fresh control script), configure it, resume."""
         if self._stop.is_set():
             return
+        self._parked.clear()
+        self._park = True
         try:
-            if not self._r.isConnected() or time.monotonic() - self._last_ts_change > 0.5:
-                self._r.reconnect()
-            with self._io_lock:
-                self._c.reconnect()
-            self._configure_program()
-        except (RuntimeError, RobotError) as e:
-            self._event(f"reconnect failed: {e}")
-            return
-        self._last_ts_change = time.monotonic()
-        self._link_ok = True
-        self.counters["reconnects"] += 1
-        self.mode = "hold"
-        self._event("link restored (control script restarted)")
+            self._parked.wait(0.2)  # the servo thread idles (its calls also re-check)
+            r, c = self._take_interfaces()
+            self._drop(c, r)
+            del r, c  # destroyed here, after their disconnect, by this thread only
+            try:
+                self._open()
+            except (RuntimeError, RobotError) as e:
+                r, c = self._take_interfaces()  # a half-open pair: drop it as well
+                self._drop(c, r)
+                self._event(f"reconnect failed: {e}")
+                return
+            self._last_ts_change = time.monotonic()
+            self._link_ok = True
+            self.counters["reconnects"] += 1
+            self.mode = "hold"
+            self._event("link restored (fresh RTDE interfaces, control script restarted)")
+        finally:
+            self._park = False

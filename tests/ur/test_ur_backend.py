@@ -266,9 +266,12 @@ def test_emergency_stop_is_detected_and_left_to_a_person(emulator) -> None:
     asyncio.run(run())
 
 
-# Slow: once in a CI-like run (two xdist workers) ur_rtde 1.6.5 segfaulted in its own native
-# thread while the backend streamed servoJ right after the reconnect, which takes the whole
-# worker down. Run it with `-m slow` until the reconnect path is made crash-proof.
+# Slow: the emulator's drop_link closes the sockets, and a servoJ that meets the closed socket
+# (in the ~ms before ur_rtde itself notices) starts ur_rtde 1.6.5's own in-call reconnect, which
+# races its receive thread and now and then segfaults in that native thread (1 in 12 runs after
+# the backend's reconnect was made safe: the servo stream is parked and every control call is
+# preceded by a connection check, so our own reconnect never touches a live interface; before,
+# 2 in 5). Run it with `-m slow`; a crash takes the whole pytest worker down.
 @pytest.mark.slow
 def test_lost_link_stops_the_servo_and_reconnects(emulator) -> None:
     async def run() -> None:
@@ -286,6 +289,8 @@ def test_lost_link_stops_the_servo_and_reconnects(emulator) -> None:
         assert await wait_for(lambda: rb.mode == "hold", 8.0), rb.events
         assert rb.counters["link_losses"] == 1 and rb.counters["reconnects"] >= 1
         assert emulator.get("program_running")
+        await asyncio.sleep(0.3)
+        assert rb.mode == "hold", (rb.events, emulator.get("events")[-8:])
         here = (await rb.state()).position
         lag, rms = await _stream(rb, here, 1.0, amp=0.02)
         assert rms < 0.01 and lag < 0.2, (lag, rms)
