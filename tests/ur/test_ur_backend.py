@@ -268,7 +268,7 @@ def test_emergency_stop_is_detected_and_left_to_a_person(emulator) -> None:
 
 # Slow: the emulator's drop_link closes the sockets, and a servoJ that meets the closed socket
 # (in the ~ms before ur_rtde itself notices) starts ur_rtde 1.6.5's own in-call reconnect, which
-# races its receive thread and now and then segfaults in that native thread (1 in 12 runs after
+# races its receive thread and now and then segfaults in that native thread (1 in 10 runs after
 # the backend's reconnect was made safe: the servo stream is parked and every control call is
 # preceded by a connection check, so our own reconnect never touches a live interface; before,
 # 2 in 5). Run it with `-m slow`; a crash takes the whole pytest worker down.
