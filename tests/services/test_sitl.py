@@ -97,9 +97,10 @@ def test_sigkill_of_any_service_mid_walk_is_survived(tmp_path, victim):
 @pytest.mark.sitl
 @pytest.mark.slow
 @pytest.mark.parametrize("setting", ["single-quad-caging", "dual-arm-cable", "dual-quad-cable"])
-def test_every_setting_walks_in_sitl_with_the_filter_estimator(tmp_path, setting):
-    """The EKF on the emulated IMU and mocap drives the gait of every setting (the cables as
-    rods); 30 s: about 26 steps at the 40 deg setpoint measured, then STOP and RAISE."""
+def test_every_setting_walks_in_sitl(tmp_path, setting):
+    """Every setting walks with sim robots (the cables as rods, the formation oriented by the
+    slowly followed lean heading); 30 s: about 25 steps at the 40 deg setpoint, then STOP and
+    RAISE."""
     rep = run_sitl(setting, "sim", 30.0, tmp_path)
     assert not rep["fell"] and rep["abort_reasons"] == [], rep["abort_reasons"]
     assert rep["steps"] >= 15, rep["phases"]
@@ -107,4 +108,3 @@ def test_every_setting_walks_in_sitl_with_the_filter_estimator(tmp_path, setting
     assert rep["amplitude_deg_std"] < 1.5
     assert rep["net_forward_m"] > 0.1
     assert "RAISE" in rep["phases"]
-    assert rep["health"]["estimator"]["counters"]["est_imu"] > 1000  # the filter ran on the IMU
