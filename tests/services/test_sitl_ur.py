@@ -131,3 +131,68 @@ def test_sitl_walks_30_steps_with_a_ur10_and_stops_at_the_workspace_edge(tmp_pat
     # the stop came from the workspace edge, not from the end of the run
     assert rep["commands"]["stop"]["ok"] is False
     assert "nothing to stop" in rep["commands"]["stop"]["error"]
+
+
+DUAL = Path(__file__).resolve().parents[2] / "services" / "configs" / "dual-arm-cable-ur.toml"
+
+
+def tracking_lag(states: list[dict], setpoints: list[dict], phases: tuple[str, ...] = ("WALK",)
+                 ) -> tuple[float, float]:
+    """(lag s, residual RMS m) of an arm's measured attachment point behind its setpoint
+    stream: the shift in 0..150 ms (1 ms steps) that best lays the setpoint path (at its
+    publication times) onto the measured path (at its measurement times), over `phases`."""
+    sp = [s for s in setpoints if s.get("phase") in phases and "position" in s]
+    ts = np.array([float(s["t_pub"]) for s in sp])
+    ps = np.array([s["position"] for s in sp], float)
+    st = [s for s in states if ts[0] + 0.2 <= float(s["t_meas"]) <= ts[-1] and not s.get("holding")]
+    tm = np.array([float(s["t_meas"]) for s in st])
+    pm = np.array([s["position"] for s in st], float)
+    best = (0.0, math.inf)
+    for lag in np.arange(0.0, 0.151, 0.001):
+        ref = np.column_stack([np.interp(tm - lag, ts, ps[:, i]) for i in range(3)])
+        rms = float(np.sqrt(np.mean(np.sum((pm - ref) ** 2, axis=1))))
+        if rms < best[1]:
+            best = (float(lag), rms)
+    return best
+
+
+def test_dual_arm_ur_deployment_starts_both_anchors_inside_on_their_own_controllers() -> None:
+    dep = load_deployment(DUAL)
+    arms = {s.robot_id: s for s in dep.robots()}
+    assert sorted(arms) == ["arm0", "arm1"]
+    assert {str(s.params.backend["host"]) for s in arms.values()} == {"127.0.0.1", "127.0.0.2"}
+    start = initial_robot_positions(dep)
+    for rid, s in arms.items():
+        assert s.robot_type == "ur"
+        assert all(v == 0.0 for v in s.params.backend["tcp"])  # the cable is anchored at the TCP
+        reach = ArmReach(dict(s.params.backend))
+        assert reach.distance(np.asarray(start[rid], float)) > reach.margin_m + 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+@pytest.mark.xfail(strict=True, reason="the cable allocation re-aims the V with the object's "
+                   "heading and force: in SWING_UP the anchors swing ~0.4 m sideways (and drift "
+                   "~0.9 m in ABORT), beyond what the fixed bases hold: an edge stop, then a "
+                   "protective stop (docs/ur.md, dual-arm-cable)")
+def test_sitl_dual_arm_cable_walks_with_two_ur10_in_step(tmp_path: Path) -> None:
+    """Two UR10 (127.0.0.1, 127.0.0.2) through ur_rtde hold the V of cables: the walk goes on,
+    and the two arms follow their (simultaneous) setpoints with the same lag. Bound 15 ms: both
+    setpoints come from one C sample, so a lag difference shears the V by v * dlag, 1 cm at
+    the anchors' ~0.7 m/s peak (0.6 deg of the V on 1 m cables); the state sampling of the two
+    robot services at 100 Hz alone leaves a few ms."""
+    pytest.importorskip("rtde_control")
+    from analysis.report import RunLog
+    from cli.commands.sitl import run_sitl
+
+    rep = run_sitl("dual-arm-cable", "ur", 45.0, tmp_path)
+    assert not rep["fell"] and "ABORT" not in rep["phases"], rep.get("phases")
+    assert rep["steps"] >= 10
+    log = RunLog(tmp_path / "run.mcap")
+    lags = {}
+    for rid in ("arm0", "arm1"):
+        assert rep["robots"][rid]["type"] == "ur" and rep["robots"][rid]["rejected"] == 0
+        lag, rms = tracking_lag(log.robot_states[rid], log.setpoint_rows[rid])
+        assert rms < 0.01, (rid, lag, rms)
+        lags[rid] = lag
+    assert abs(lags["arm0"] - lags["arm1"]) <= 0.015, lags
