@@ -572,8 +572,9 @@ class URRobot(Robot):
                     self._stream_one(c, sp, min(now - t_sp, self.extrapolate_max_s), step, gen)
             elif c is not None and self._link_ok and self.watchdog_hz > 0:
                 try:
+                    alive = self._link_alive(c)  # before _io_lock (lock order: r, then io)
                     with self._io_lock:
-                        if c is self._c and not self._park and self._link_alive(c):
+                        if alive and c is self._c and not self._park:
                             c.kickWatchdog()
                 except RuntimeError:
                     pass
@@ -600,14 +601,14 @@ class URRobot(Robot):
             return
         if self.servo_smoothing:
             q = self._smooth(q, period)
+        if not self._link_alive(c):  # before _io_lock: the locks are taken r, then io
+            return
         try:
             with self._io_lock:
                 if gen is not None and gen != self._gen:
                     return  # the stream was stopped meanwhile
                 if c is not self._c or self._park:
                     return  # the interface is being replaced (reconnect)
-                if not self._link_alive(c):
-                    return
                 if self.servo_mode == "servoj":
                     ok = c.servoJ(list(q), 0.5, 0.5, period, self.lookahead_s, self.gain)
                 else:
