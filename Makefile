@@ -28,8 +28,10 @@ $(TOOLS): | $(STAMP)
 	fi
 	@touch $@
 
+# single-arm-caging on a UR10 through ur_rtde against the UR controller emulator (the default
+# setting and robot type); `rockwalk sitl --robot-type sim` runs it on the emulator-free robot
 sitl: $(STAMP)
-	$(BIN)/rockwalk sitl --out runs/sitl
+	$(BIN)/rockwalk sitl --setting single-arm-caging --duration 90 --out runs/sitl
 
 # Two runs: everything but the real-time SITL on two workers, then the SITL walk alone (it runs
 # the services in real time and must not share the cores with other tests).

@@ -13,6 +13,10 @@ from pathlib import Path
 from cli.common import CliError, add_json_flag, emit
 
 CONFIGS = Path(__file__).resolve().parent.parent.parent / "services" / "configs"
+# the robots a setting is made for: `--robot-type auto` flies or drives these (through their
+# device emulators, the <setting>-<type> deployment); `sim` is the emulator-free robot
+HARDWARE = {"single-arm-caging": "ur", "dual-arm-cable": "ur",
+            "single-quad-caging": "px4", "dual-quad-cable": "px4"}
 
 
 def register(sub) -> None:
@@ -20,13 +24,14 @@ def register(sub) -> None:
     p.add_argument("--setting", default="single-arm-caging",
                    help="single-arm-caging (default), single-quad-caging, dual-arm-cable, "
                         "dual-quad-cable, or a deployment TOML file")
-    p.add_argument("--robot-type", default="sim",
-                   help="make every robot this type: sim (default), ur (UR10 arms through "
-                        "ur_rtde against the UR controller emulator) or px4 (quadrotors through "
-                        "MAVSDK against the PX4 emulator); ur/px4 use the setting's "
-                        "<setting>-<type> deployment")
-    p.add_argument("--duration", type=float, default=75.0,
-                   help="seconds of walking after the start command (default 75)")
+    p.add_argument("--robot-type", default="auto",
+                   help="auto (default: the setting's own robots, ur for the arm settings and "
+                        "px4 for the quadrotor settings; a TOML file as it is written), sim "
+                        "(the emulator-free robot), ur (UR10 arms through ur_rtde against the "
+                        "UR controller emulator) or px4 (quadrotors through MAVSDK against the "
+                        "PX4 emulator); ur/px4 use the setting's <setting>-<type> deployment")
+    p.add_argument("--duration", type=float, default=90.0,
+                   help="seconds of walking after the start command (default 90)")
     p.add_argument("--out", default="runs/sitl", help="run directory (default runs/sitl)")
     p.add_argument("--verbose", action="store_true", help="also print the services' log")
     add_json_flag(p)
@@ -44,6 +49,18 @@ def config_for(setting: str) -> Path:
         have = ", ".join(sorted(f.stem for f in CONFIGS.glob("*.toml")))
         raise CliError(f"no SITL config for setting '{setting}'; have: {have}")
     return p
+
+
+def deployment_for(setting: str, robot_type: str | None) -> tuple[Path, str | None]:
+    """The deployment file a SITL run of `setting` starts from, and the robot type to give
+    every robot (None: as the file says). `auto`: the setting's own robots (HARDWARE)."""
+    src = config_for(setting)
+    if robot_type == "auto":
+        robot_type = HARDWARE.get(src.stem) if src.parent == CONFIGS else None
+    variant = CONFIGS / f"{src.stem}-{robot_type}.toml"
+    if robot_type and robot_type != "sim" and src.parent == CONFIGS and variant.is_file():
+        src = variant  # the setting's deployment for this robot type (host, base pose, tcp)
+    return src, robot_type
 
 
 class Tee:
@@ -118,10 +135,7 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                 *out.glob("sim-world.json"), *out.glob("ur-emulators.ready"),
                 *out.glob("px4-emulators.json"), *out.glob("px4-faults.json")]:
         old.unlink()
-    src = config_for(setting)
-    variant = CONFIGS / f"{src.stem}-{robot_type}.toml"
-    if robot_type and robot_type != "sim" and src.parent == CONFIGS and variant.is_file():
-        src = variant  # the setting's deployment for this robot type (host, base pose, tcp)
+    src, robot_type = deployment_for(setting, robot_type)
     text = src.read_text()
     if robot_type:
         text = with_robot_type(text, robot_type)

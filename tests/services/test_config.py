@@ -50,3 +50,19 @@ def test_robot_type_override_rewrites_every_robot():
     text = (CONFIGS / "dual-arm-cable.toml").read_text()
     out = with_robot_type(text, "ur")
     assert out.count('robot_type = "ur"') == 2 and 'robot_type = "sim"' not in out
+
+
+def test_sitl_runs_each_setting_on_its_own_robots_unless_told(tmp_path):
+    """`rockwalk sitl --robot-type auto` (the default): the arm settings through the UR
+    emulator, the quadrotor settings through the PX4 emulator; `sim` the emulator-free robot;
+    a deployment file as it is written."""
+    from cli.commands.sitl import CONFIGS, deployment_for
+
+    assert deployment_for("single-arm-caging", "auto") == (
+        CONFIGS / "single-arm-caging-ur.toml", "ur")
+    assert deployment_for("dual-quad-cable", "auto") == (
+        CONFIGS / "dual-quad-cable-px4.toml", "px4")
+    assert deployment_for("dual-arm-cable", "sim") == (CONFIGS / "dual-arm-cable.toml", "sim")
+    own = tmp_path / "my-lab.toml"
+    own.write_text((CONFIGS / "single-arm-caging.toml").read_text())
+    assert deployment_for(str(own), "auto") == (own, None)
