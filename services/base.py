@@ -21,7 +21,7 @@ from typing import Any
 from services.bus import Bus, open_session
 from services.config import Deployment, Service
 from services.messages import HealthMsg, Keys
-from services.sched import apply_priority
+from services.sched import apply_priority, parse_priority
 
 log = logging.getLogger("rockwalk.service")
 
@@ -106,7 +106,8 @@ class ServiceBase:
         # busy main thread from delaying them by the default 5 ms (the bus latency's p99)
         sys.setswitchinterval(0.0005)
         # before the session opens: zenoh's threads inherit the scheduling policy
-        self.sched = apply_priority(self.svc.priority)
+        prio = getattr(self.svc, "priority", None)  # a hand-built Service may lack it
+        self.sched = apply_priority(prio or parse_priority("", self.kind))
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self.request_stop)
             signal.signal(signal.SIGINT, self.request_stop)
