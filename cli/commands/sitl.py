@@ -118,6 +118,40 @@ def wait_robots(session, names: list[str], timeout: float) -> None:
                    "and at the start?); see the run's launch.log")
 
 
+def wait_robots_ok(session, ids: list[str], timeout: float, settle: float = 1.0) -> None:
+    """Until every robot has said ok for `settle` seconds on end (a controller that restarts
+    its control script just after the move to the start says not ok for a moment: starting
+    the gait then would abort it)."""
+    from services.bus import Bus
+    from services.messages import Keys
+
+    bus = Bus(session, "sitl")
+    since: dict[str, float | None] = {i: None for i in ids}
+    last: dict[str, str] = {}
+
+    def on_state(_key: str, msg) -> None:
+        now = time.monotonic()
+        last[msg.robot_id] = msg.mode
+        if not msg.ok:
+            since[msg.robot_id] = None
+        elif since.get(msg.robot_id) is None:
+            since[msg.robot_id] = now
+
+    for i in ids:
+        bus.subscribe(Keys.robot_state(i), on_state)
+    deadline = time.monotonic() + timeout
+    try:
+        while time.monotonic() < deadline:
+            now = time.monotonic()
+            if all(t is not None and now - t >= settle for t in since.values()):
+                return
+            time.sleep(0.1)
+    finally:
+        bus.undeclare_all()
+    bad = {i: last.get(i, "no state") for i, t in since.items() if t is None}
+    raise CliError(f"robot(s) not ok within {timeout:.0f} s: {bad}; see the run's launch.log")
+
+
 def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
              verbose: bool = False, kill: list[tuple[float, str]] | None = None,
              progress_cb=None) -> dict:
@@ -162,6 +196,8 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                     if s.kind == "robot" and s.robot_type != "sim"]
             if arms:  # real-arm backends move to the start first (prepare)
                 wait_robots(session, arms, 180.0)
+                wait_robots_ok(session, [s.robot_id for s in dep.robots()
+                                         if s.robot_type != "sim"], 30.0)
             flying = any(s.robot_type == "px4" for s in dep.robots())
             answers["start"] = call(session, Keys.ctl("planner", "start"), {})
             if not answers["start"].get("ok"):
