@@ -286,20 +286,19 @@ class SimService(ServiceBase):
         gh = tr["C"] - tr["G"]
         load.update(tr["C"], F, gh / np.linalg.norm(gh), vp, dt=1.0 / self.tick_hz)
 
+    def _stop_all(self, emulators: dict[str, Any], what: str) -> None:
+        """Stop every emulator of a kind, the others even if one fails."""
+        for emu in emulators.values():
+            try:
+                emu.stop()
+            except Exception as e:  # noqa: BLE001 - stop the others anyway
+                self.log.warning("stopping a %s emulator: %s", what, e)
+        emulators.clear()
+
     def teardown(self) -> None:
-        for emu in self.px4.values():
-            try:
-                emu.stop()
-            except Exception as e:  # noqa: BLE001 - stop the others anyway
-                self.log.warning("stopping a PX4 emulator: %s", e)
-        self.px4.clear()
+        self._stop_all(self.px4, "PX4")
         self.px4_ready_file.unlink(missing_ok=True)
-        for emu in self.emulators.values():
-            try:
-                emu.stop()
-            except Exception as e:  # noqa: BLE001 - stop the others anyway
-                self.log.warning("stopping a UR emulator: %s", e)
-        self.emulators.clear()
+        self._stop_all(self.emulators, "UR")
         if self._lock_file is not None:
             self.ready_file.unlink(missing_ok=True)
         if self._lock_file is not None:

@@ -634,15 +634,19 @@ class URRobot(Robot):
         except (RuntimeError, RobotError):
             alive = False
         if not alive and self._link_ok:
-            self._link_ok = False
-            self.counters["link_losses"] += 1
-            with self._lock:
-                self._streaming = False
-                self._gen += 1
-                self._sp = None
-            self.mode = "link-lost"
-            self._event("link lost (RTDE connection closed): streaming stopped, reconnecting")
+            self._link_lost("RTDE connection closed")
         return alive
+
+    def _link_lost(self, why: str) -> None:
+        """Stop streaming and hand the link to the supervisor's reconnect."""
+        self._link_ok = False
+        self.counters["link_losses"] += 1
+        with self._lock:
+            self._streaming = False
+            self._gen += 1
+            self._sp = None
+        self.mode = "link-lost"
+        self._event(f"link lost ({why}): streaming stopped, reconnecting")
 
     def _smooth(self, q_des: np.ndarray, step: float) -> np.ndarray:
         """Never stream what the arm cannot follow: the joint target moves at most at
@@ -698,14 +702,7 @@ class URRobot(Robot):
                 self._last_ts, self._last_ts_change = ts, now
             stale = now - self._last_ts_change > self.link_timeout_s
             if (not connected or stale) and self._link_ok:
-                self._link_ok = False
-                self.counters["link_losses"] += 1
-                with self._lock:
-                    self._streaming = False
-                    self._gen += 1
-                    self._sp = None
-                self.mode = "link-lost"
-                self._event("link lost (RTDE data stale): streaming stopped, reconnecting")
+                self._link_lost("RTDE data stale")
             if not self._link_ok:
                 if now - last_try >= self.reconnect_period_s:
                     last_try = now
