@@ -216,6 +216,13 @@ class RobotService(ServiceBase):
                 self.watchdog = "finished"
                 self.count("finishes")
         st = self._call(self.robot.state())
+        if not (np.all(np.isfinite(st.position)) and np.all(np.isfinite(st.velocity))):
+            # a backend that lost its controller has no position: say nothing rather than NaN
+            self.count("nonfinite_states")
+            if self.extra_counters["nonfinite_states"] in (1, 100, 1000):
+                self.log.warning("%s: no finite state from the backend (mode %s): not published",
+                                 self.robot_id, st.mode)
+            return
         sp = self.last_sp
         self.bus.put(Keys.robot_state(self.robot_id), RobotStateMsg(
             t_meas=st.t, robot_id=self.robot_id, position=[float(v) for v in st.position],
