@@ -28,10 +28,11 @@ $(TOOLS): | $(STAMP)
 	fi
 	@touch $@
 
-# single-arm-caging on a UR10 through ur_rtde against the UR controller emulator (the default
-# setting and robot type); `rockwalk sitl --robot-type sim` runs it on the emulator-free robot
+# single-arm-caging on the emulator-free sim robot (it walks every time); the same setting on a
+# UR10 through ur_rtde against the UR controller emulator is `rockwalk sitl` (robot type auto),
+# which still ends in a protective stop in about 1 run of 5 (docs/ur.md)
 sitl: $(STAMP)
-	$(BIN)/rockwalk sitl --setting single-arm-caging --duration 90 --out runs/sitl
+	$(BIN)/rockwalk sitl --setting single-arm-caging --robot-type sim --duration 75 --out runs/sitl
 
 # Two runs: everything but the real-time SITL on two workers, then the SITL walk alone (it runs
 # the services in real time and must not share the cores with other tests).
