@@ -38,28 +38,12 @@ from planner.cables import CableError
 from services.base import ServiceBase
 from services.messages import ImuMsg, Keys, MocapMsg, RobotStateMsg, SimTruthMsg
 from services.viz import _quat
+from sim.ur_emulator.ports import UR_LOCK, take_ur_lock, ur_ports_busy
 from sim.world import World
 
-UR_LOCK = "/tmp/rockwalk-ur-emulator.lock"
-UR_PORTS = (30004, 29999, 30003)
 UR_READY = "ur-emulators.ready"  # in the run dir while this service's emulators are up
 PX4_READY = "px4-emulators.json"  # in the run dir: {"robots": {robot_id: connection}}
 PX4_FAULTS = "px4-faults.json"  # SITL fault injection: {robot_id: {"link": false}} cuts a radio
-
-
-def ur_ports_busy(host: str) -> str | None:
-    """Why the UR standard ports of host cannot be served here, or None if they are free."""
-    for port in UR_PORTS:
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((host, port))
-        except OSError as e:
-            return (f"{host}:{port} is busy ({e.strerror}): another UR emulator, controller or "
-                    "test run (tests/ur) uses it; stop it and retry")
-        finally:
-            s.close()
-    return None
 
 
 def _free_udp_port() -> int:
@@ -125,16 +109,9 @@ class SimService(ServiceBase):
         if not urs:
             return
         self._lock_file = open(UR_LOCK, "w")  # noqa: SIM115 - released in teardown
-        t_end = time.monotonic() + 300.0  # a tests/ur run holds it per test: wait our turn
-        while True:
-            try:
-                fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > t_end:
-                    raise RuntimeError(f"the UR emulator lock {UR_LOCK} is held by another run "
-                                       "(tests/ur or another SITL): wait for it") from None
-                time.sleep(0.2)
+        if not take_ur_lock(self._lock_file, 300.0):  # a tests/ur run holds it per test
+            raise RuntimeError(f"the UR emulator lock {UR_LOCK} is held by another run "
+                               "(tests/ur or another SITL): wait for it")
         for svc in urs:
             kw = emulator_kwargs(dict(svc.params.backend))
             why = ur_ports_busy(kw["host"])

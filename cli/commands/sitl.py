@@ -264,23 +264,16 @@ def _check_ur_ports(dep) -> None:
     """A clear error before launching if the UR emulators could not get their ports."""
     import fcntl
 
-    from services.sim import UR_LOCK, ur_ports_busy
+    from sim.ur_emulator.ports import UR_LOCK, take_ur_lock, ur_ports_busy
 
     hosts = [str(s.params.backend.get("host", "127.0.0.1")) for s in dep.robots()
              if s.robot_type == "ur"]
     if not hosts:
         return
-    t_end = time.monotonic() + 300.0
     with open(UR_LOCK, "w") as f:
-        while True:  # another run (tests/ur, another SITL) holds it: wait our turn
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > t_end:
-                    raise CliError(f"the UR emulator lock {UR_LOCK} was held by another run "
-                                   "(tests/ur or another SITL) for 5 min; retry later") from None
-                time.sleep(0.5)
+        if not take_ur_lock(f, 300.0, 0.5):  # another run (tests/ur, another SITL) holds it
+            raise CliError(f"the UR emulator lock {UR_LOCK} was held by another run "
+                           "(tests/ur or another SITL) for 5 min; retry later")
         try:
             for h in hosts:
                 why = ur_ports_busy(h)
