@@ -3,6 +3,7 @@
 Start order: the router first (and its port accepting), then the others in file order; a
 service that exits unexpectedly is restarted with exponential backoff (0.5 s doubling to 10 s,
 reset after 10 s of good running); shutdown is ordered (planner first so the robots hold, the
+robots next so they finish on a live emulator, then the world and the sensor bridges, the
 logger and the router last), SIGTERM then SIGKILL after a grace period. All output goes to one
 stream, each line prefixed with its service's name.
 """
@@ -23,7 +24,16 @@ from typing import IO
 
 from services.config import Deployment
 
-STOP_ORDER = ("planner", "estimator", "sim", "robot", "logger", "router")
+STOP_ORDER = ("planner", "estimator", "robot", "sim", "mocap", "imu", "logger", "router")
+
+
+def stop_groups(procs: list[Proc]) -> list[list[Proc]]:
+    """The processes in shutdown order, one group per kind; a kind STOP_ORDER does not name
+    stops just before the logger, so that no service is ever left running."""
+    rank = {k: i for i, k in enumerate(STOP_ORDER)}
+    late = rank["logger"] - 0.5
+    kinds = sorted({p.kind for p in procs}, key=lambda k: rank.get(k, late))
+    return [[p for p in procs if p.kind == k] for k in kinds]
 
 
 def wait_port(endpoint: str, timeout: float = 10.0) -> bool:
@@ -144,8 +154,8 @@ class Launcher:
         self._stopping = True
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-        for kind in STOP_ORDER:
-            group = [p for p in self.procs if p.kind == kind and p.popen is not None]
+        for group in stop_groups(self.procs):
+            group = [p for p in group if p.popen is not None]
             for p in group:
                 if p.popen.poll() is None:
                     p.popen.send_signal(signal.SIGTERM)
