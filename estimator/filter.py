@@ -92,6 +92,10 @@ class EstimatorConfig:
     max_future: float = 1.0
     reinit_after: int = 25
     stale_after: float = 0.3
+    # a state is valid only once the position of D is known this well: an IMU-only start puts
+    # D at `initial_xy` with 1 m of uncertainty, and a gait made from that state would command
+    # the robot to a C tens of centimetres from where it holds the object
+    valid_position_std: float = 0.10
     initial_xy: tuple[float, float] = (0.0, 0.0)
 
 
@@ -591,7 +595,9 @@ class ObjectEstimator:
         D, C, G, qd, var = K.outputs(x, P, self.p)
         e = energy_mod.mechanical_energy(self.obj, q, qd)
         e_osc = e - energy_mod.equilibrium_potential(self.obj, float(C[2]))
-        ok = valid and bool(np.all(np.isfinite(x))) and 0.02 < q[3] < 1.55
+        pos_std = math.sqrt(max(P[0, 0], P[1, 1], 0.0))
+        ok = (valid and bool(np.all(np.isfinite(x))) and 0.02 < q[3] < 1.55
+              and pos_std <= self.cfg.valid_position_std)
         return ObjectState(t=float(t), q=q, qd=qd, G=G, D=D, C=C,
                            energy=float(e), energy_osc=float(e_osc),
                            energy_std=math.sqrt(max(var, 0.0)), valid=ok)

@@ -145,3 +145,30 @@ def test_silence_makes_the_state_stale_and_it_recovers(obj, truth):
     assert st.valid
     assert abs(st.q[4] - truth.y[4000, 4]) < math.radians(0.3)
     assert abs(st.qd[4] - truth.y[4000, 9]) < math.radians(3.0)
+
+
+def test_an_imu_only_start_is_not_valid_until_the_position_is_known(obj, truth):
+    """The IMU starts the filter with D unknown (1 m of uncertainty): those states must not be
+    valid, or the planner makes its gait at a C far from where the robot holds the object
+    (seen in SITL: a 0.42 m setpoint jump that flung the object). The first C from the robot
+    makes the state valid, with C where the robot is."""
+    samples, obs = _measured(obj, truth, 1.0)
+    imu = [s for s in samples if isinstance(s, ImuSample)]
+    cps = [s for s in samples if isinstance(s, ControlPointSample)]
+    assert imu and cps
+    est = ObjectEstimator(obj, obs.estimator.cfg)
+    for s in imu[:20]:
+        est.push_imu(s)
+    t_imu = imu[19].t
+    early = est.state(t_imu)
+    assert est.initialized and not early.valid
+    k = int(np.searchsorted(truth.t, t_imu))
+    c_true = kinematics.points(obj, truth.y[k][:5])["C"]
+    assert np.hypot(*(early.C[:2] - c_true[:2])) > 0.05  # D is still at initial_xy
+    later = sorted([s for s in imu + cps if t_imu < s.t <= t_imu + 0.1], key=lambda s: s.t)
+    assert any(isinstance(s, ControlPointSample) for s in later)
+    _feed(est, later)
+    st = est.state(later[-1].t)
+    assert st.valid
+    c = [s for s in later if isinstance(s, ControlPointSample)][-1]
+    assert np.linalg.norm(st.C - np.asarray(c.position)) < 0.01
