@@ -60,6 +60,20 @@ def _jsonable(v: Any) -> Any:
 
 
 WALKING = ("SWING_UP", "WALK", "TIP_FORWARD")
+START_TOLERANCE_M = 0.05
+
+
+def start_gap(team, c: np.ndarray, robot_positions: dict[str, Any]) -> float | None:
+    """How far the object state's C is from where caging robots hold it (None for a cable
+    team or before every robot has reported). The gait starts holding C where the state says
+    it is: made from a state this far off, its first setpoint would jump the robot."""
+    from planner.allocation import c_from_robots
+
+    if team.cable or any(r.id not in robot_positions for r in team.robots):
+        return None
+    held, _ = c_from_robots(team, [np.asarray(robot_positions[r.id], float)
+                                   for r in team.robots])
+    return float(np.linalg.norm(np.asarray(c, float) - held))
 
 
 def edge_action(phase: str, distance_m: float, margin_m: float) -> str | None:
@@ -178,6 +192,15 @@ class PlannerService(ServiceBase):
                             D=np.array(m.D), C=np.array(m.C), energy=m.energy,
                             energy_osc=m.energy_osc, energy_std=m.energy_std, valid=m.valid)
         if self.gait is None:
+            # flying robots are not at C before the flight plan brings them (from where they are)
+            gap = None if self.flight else start_gap(self.team, state.C, self.robot_pos)
+            if gap is not None and gap > START_TOLERANCE_M:
+                if not self.extra_counters.get("start_mismatch"):
+                    self.log.warning("object state's C is %.3f m from where the robots hold "
+                                     "it: waiting for the estimate to agree before the gait "
+                                     "is made (check the estimator's calibration)", gap)
+                self.count("start_mismatch")
+                return
             self._make_gait(state)
         now = time.monotonic()
         if now - m.t_meas > self.p.max_state_age_s:
