@@ -24,6 +24,7 @@ them to EKF2 as vision). Vehicle parameters: the robot backend's `emulator` tabl
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import math
@@ -95,6 +96,8 @@ class SimService(ServiceBase):
         self.emulators: dict[str, Any] = {}
         self._lock_file: Any = None
         self.t_wrench = 0.0
+        self.t_ur_events = 0.0
+        self._ur_events_seen: dict[str, int] = {}  # robot_id -> events already logged
         self.px4: dict[str, Any] = {}  # robot_id -> Px4Emulator (this process's threads)
         self.px4_load: Any = None
         self.t_px4_mocap = 0.0
@@ -145,6 +148,30 @@ class SimService(ServiceBase):
                 except (RuntimeError, OSError, EOFError) as e:
                     self.count("wrench_errors")
                     self.log.warning("wrench to the %s emulator: %s", rid, e)
+
+    def _poll_ur_events(self, t: float, final: bool = False) -> None:
+        """Each UR emulator's new events (program, protective stop with its joint, limit and
+        pose, watchdog) into this service's log at 2 Hz; `final`: also write every recorded
+        protective-stop report to the run dir (ur-<robot>-faults.json)."""
+        if not self.emulators or (t < self.t_ur_events and not final):
+            return
+        self.t_ur_events = t + 0.5
+        for rid, emu in self.emulators.items():
+            try:
+                new = emu.call("events_since", self._ur_events_seen.get(rid, 0))
+                reports = emu.get("fault_reports") if final else []
+            except (RuntimeError, OSError, EOFError) as e:
+                self.log.warning("events of the %s emulator: %s", rid, e)
+                continue
+            self._ur_events_seen[rid] = self._ur_events_seen.get(rid, 0) + len(new)
+            for te, msg in new:
+                warn = "PROTECTIVE" in msg or "EMERGENCY" in msg or "watchdog" in msg
+                (self.log.warning if warn else self.log.info)("[ur %s t=%.2f] %s", rid, te, msg)
+            if reports:
+                out = self.dep.run_dir / f"ur-{rid}-faults.json"
+                out.write_text(json.dumps(reports, indent=1))
+                self.log.warning("%d protective-stop report(s) of %s in %s", len(reports), rid,
+                                 out)
 
     def _start_px4(self, tm) -> None:
         """One PX4 emulator per `px4` robot, on the ground below its start, coupled to the
@@ -275,6 +302,8 @@ class SimService(ServiceBase):
     def teardown(self) -> None:
         self._stop_all(self.px4, "PX4")
         self.px4_ready_file.unlink(missing_ok=True)
+        with contextlib.suppress(Exception):  # the reports must not block the shutdown
+            self._poll_ur_events(0.0, final=True)
         self._stop_all(self.emulators, "UR")
         if self._lock_file is not None:
             self.ready_file.unlink(missing_ok=True)
@@ -387,6 +416,7 @@ class SimService(ServiceBase):
         w.advance(now, max_steps=int(0.05 * self.p.rate_hz) + 2, exact=True)
         t = w.t
         self._push_wrench(t)
+        self._poll_ur_events(t)
         if t >= self.t_next["truth"]:
             self.t_next["truth"] = t + 1.0 / self.p.truth_hz
             tr = w.truth()

@@ -175,12 +175,12 @@ class URRobot(Robot):
         self.setpoint_timeout_s = float(c.get("setpoint_timeout_s", 0.15))
         self.extrapolate_max_s = float(c.get("extrapolate_max_s", 0.05))
         self.max_jump_m = float(c.get("max_jump_m", 0.10))
-        self.joint_speed_margin = float(c.get("joint_speed_margin", 0.8))
+        self.joint_speed_margin = float(c.get("joint_speed_margin", 0.7))
         self.move_speed = float(c.get("move_speed", 0.25))
         self.move_accel = float(c.get("move_accel", 0.5))
         self.watchdog_hz = float(c.get("watchdog_hz", 10.0))
         self.servo_smoothing = bool(c.get("servo_smoothing", True))
-        self.servo_speed_frac = float(c.get("servo_speed_frac", 0.9))
+        self.servo_speed_frac = float(c.get("servo_speed_frac", 0.7))
         self.servo_accel = float(c.get("servo_accel", 15.0))
         self.link_timeout_s = float(c.get("link_timeout_s", 0.5))
         self.reconnect_period_s = float(c.get("reconnect_period_s", 1.0))
@@ -204,6 +204,9 @@ class URRobot(Robot):
         self._sp: Setpoint | None = None
         self._sp_t = 0.0
         self._q_sp: np.ndarray | None = None  # joints of the last accepted setpoint
+        self._qd_sp = np.zeros(6)  # and the joint rates / accelerations its feed-forward needs
+        self._qdd_sp = np.zeros(6)
+        self._check_rates = (np.zeros(6), np.zeros(6))  # (qd, qdd) of the last checked one
         self._q_cmd: np.ndarray | None = None  # last joints streamed
         self._qd_cmd = np.zeros(6)  # and their rate
         self._streaming = False
@@ -375,6 +378,9 @@ class URRobot(Robot):
         v_base = world_to_base_vector(self.base, sp.velocity)
         j = K.jacobian(self.model, q, self.tcp)
         qd = np.linalg.lstsq(j, np.concatenate([v_base, np.zeros(3)]), rcond=None)[0]
+        a_base = world_to_base_vector(self.base, sp.acceleration)
+        self._check_rates = (qd, np.linalg.lstsq(j, np.concatenate([a_base, np.zeros(3)]),
+                                                 rcond=None)[0])
         ratio = np.abs(qd) / np.asarray(self.model.qd_max)
         if np.max(ratio) > self.joint_speed_margin:
             i = int(np.argmax(ratio))
@@ -408,6 +414,7 @@ class URRobot(Robot):
             )
             self._sp_t = time.monotonic()
             self._q_sp = q
+            self._qd_sp, self._qdd_sp = self._check_rates
             self.counters["setpoints"] += 1
             if not self._streaming:
                 self._streaming = True
@@ -587,10 +594,21 @@ class URRobot(Robot):
     def _stream_one(
         self, c: Any, sp: Setpoint, dt: float, period: float, gen: int | None = None
     ) -> None:
-        p = sp.position + sp.velocity * dt + 0.5 * sp.acceleration * dt * dt
-        near = self._q_cmd if self._q_cmd is not None else self._q_sp
+        # extrapolated in joint space from the setpoint's checked IK solution and its joint
+        # rates (J^-1 v, J^-1 a; dt <= extrapolate_max_s, the dropped Jdot qd term is < 1 mm):
+        # an IK solve at 500 Hz took ~1-1.5 ms of GIL each, most of a core, and starved the
+        # service's own thread on a loaded machine (late setpoints -> stalls -> catch-up)
+        with self._lock:
+            q_sp, qd_sp, qdd_sp = self._q_sp, self._qd_sp, self._qdd_sp
         try:
-            q = self.workspace.solve(self.target_pose_base(p), near, self.tcp)
+            if q_sp is None:
+                raise K.KinematicsError("no checked setpoint")
+            q = q_sp + qd_sp * dt + 0.5 * qdd_sp * dt * dt
+            p = sp.position + sp.velocity * dt + 0.5 * sp.acceleration * dt * dt
+            why = self.workspace.check_position(world_to_base(self.base, p)) or \
+                K.joint_limit_violation(self.model, q)
+            if why:
+                raise K.KinematicsError(why)
         except K.KinematicsError as e:
             with self._lock:
                 self._streaming = False
@@ -652,7 +670,12 @@ class URRobot(Robot):
         """Never stream what the arm cannot follow: the joint target moves at most at
         `servo_speed_frac` of each joint's speed limit and changes its rate by at most
         `servo_accel` rad/s^2. Inactive in normal tracking; after a stall of this thread (a
-        late setpoint, a loaded machine) it turns a jump into a ramp instead of a stop."""
+        late setpoint, a loaded machine) it turns a jump into a ramp instead of a stop.
+        Why 0.7 and not 0.9: an arm catching up with a target that moves at v overshoots v
+        (a critically damped servo with velocity feed-forward by e^-2, ~14 %; the emulator's
+        servo, saturating at the joint acceleration, by ~30 % at 15 rad/s^2): with 0.9 every
+        catch-up after a stall of >= 50 ms tripped the shoulder's speed limit (a protective
+        stop in WALK); 0.7 peaks at ~0.91 of the limit, and the walk needs <= 0.6."""
         if self._q_cmd is None:
             try:
                 q_prev = np.asarray(self._rcall("getActualQ"))

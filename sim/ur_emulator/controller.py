@@ -164,6 +164,9 @@ class URControllerEmulator:
         self.dashboard_log: list[str] = []
         self.events: list[tuple[float, str]] = []
         self.protective_stops = 0
+        # one record per protective stop that a limit tripped: which joint, which limit, the
+        # arm's pose, the servo target and the last servo commands (fault_report())
+        self.fault_reports: list[dict[str, Any]] = []
         self._hooks: list[Callable[[float, Snapshot], None]] = []
         self._clients: list[_RtdeClient] = []
         self._conns: list[socket.socket] = []
@@ -270,6 +273,40 @@ class URControllerEmulator:
             self._end_program("protective stop")
             self.popup_open = True
         self._event(f"PROTECTIVE STOP: {reason}")
+
+    def _fault_report(self, why: str) -> str:
+        """Record what tripped a limit (the arm as it was in that tick) in fault_reports and
+        return the reason with the pose: a real controller logs the joint and the limit, the
+        pose tells which part of the C target the arm could not follow."""
+        arm = self.arm
+        m = arm.motion
+        tcp_w = self.base_r @ arm.tcp_pose()[:3] + self.base_t
+        target_q = m.target_q if m.target_q is not None else arm.q
+        target_w = self.base_r @ K.fk(self.model, target_q, arm.tcp)[:3, 3] + self.base_t
+        v_w = self.base_r @ arm.tcp_speed()[:3]
+        ratio = np.abs(arm.qd) / arm.qd_max
+        rep: dict[str, Any] = {
+            "t": self.t, "reason": why, "motion": m.kind,
+            "q": arm.q.tolist(), "qd": arm.qd.tolist(), "qdd": arm.qdd.tolist(),
+            "qd_over_limit": ratio.tolist(),
+            "target_q": np.asarray(target_q).tolist(),
+            "target_qd": (m.target_qd if m.target_qd is not None else np.zeros(6)).tolist(),
+            "tcp_world": tcp_w.tolist(), "tcp_velocity_world": v_w.tolist(),
+            "target_tcp_world": target_w.tolist(),
+            "servo": {"lookahead": m.lookahead, "gain": m.gain, "servo_time": m.servo_time},
+            "servo_trace": [{"t": t, "x": np.asarray(x).tolist(), "q": np.asarray(q).tolist(),
+                             "qd": np.asarray(qd).tolist()} for t, x, q, qd in self.servo_trace],
+        }
+        self.fault_reports.append(rep)
+        deg = np.degrees(arm.q).round(1).tolist()
+        return (f"{why} ({m.kind}; q {deg} deg; |qd|/limit {ratio.round(2).tolist()}; TCP "
+                f"{tcp_w.round(3).tolist()} m at {v_w.round(2).tolist()} m/s, servo target "
+                f"{target_w.round(3).tolist()} m, world frame)")
+
+    def events_since(self, n: int) -> list[tuple[float, str]]:
+        """The events after the first n (a supervisor polls them into its log)."""
+        with self.lock:
+            return list(self.events[n:])
 
     def emergency_stop(self) -> None:
         with self.lock:
@@ -591,7 +628,7 @@ class URControllerEmulator:
             if why is None and np.linalg.norm(self.wrench[:3]) > self.force_limit_n:
                 why = f"TCP force {np.linalg.norm(self.wrench[:3]):.0f} N > {self.force_limit_n} N"
             if why:
-                self.protective_stop(why)
+                self.protective_stop(self._fault_report(why))
         waits = (1, 2, 3, 4, 33, 34, 15, 16)
         if self.executing and self.exec_cmd in waits and self.arm.motion.done:
             self._set_out_int(0, 2)  # signal_done_with_cmd()

@@ -1,0 +1,73 @@
+"""The streamed joint target leaves the arm room to catch up after a stall (no sockets: the
+backend's own stream shaping drives the emulator's arm model tick by tick).
+
+A stalled stream (a late setpoint on a loaded machine) leaves the arm behind its target; the
+backend then ramps the joint target at most at `servo_speed_frac` of each joint's speed limit,
+and the arm, closing the gap, runs faster than its target. With 0.9 that tripped the shoulder's
+speed limit (the protective stop in WALK); the default leaves a margin."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from firmware_bridge import ur_kinematics as K
+from firmware_bridge.robots.ur import URRobot
+from sim.ur_emulator.arm import ArmSim
+from sim.ur_emulator.controller import HOME_Q
+
+DT = 0.002  # the controller and stream period
+
+
+def rock_with_a_stall(frac: float | None, stall_s: float, need: float = 0.6) -> tuple[float,
+                                                                                     str | None]:
+    """Rock the shoulder at `need` of its speed limit (the walk's largest, measured 0.6),
+    freeze the target for stall_s at t = 2 s, resume; (peak |qd|/limit, protective-stop reason
+    or None)."""
+    cfg = {} if frac is None else {"servo_speed_frac": frac}
+    robot = URRobot("arm0", cfg)
+    model = K.get_model("ur10")
+    arm = ArmSim(model, HOME_Q.copy())
+    vmax = np.asarray(model.qd_max)
+    w = 2.0 * math.pi / 1.2  # a rocking period of 1.2 s
+    amp = need * vmax[1] / w
+    robot._q_cmd, robot._qd_cmd = arm.q.copy(), np.zeros(6)
+    peak, frozen = 0.0, HOME_Q.copy()
+    for k in range(int(4.0 / DT)):
+        t = k * DT
+        des = HOME_Q.copy()
+        des[1] += amp * (1.0 - math.cos(w * t))  # from rest
+        if 2.0 <= t < 2.0 + stall_s:
+            des = frozen  # the target stops where the stream stalled
+        else:
+            frozen = des
+        q = robot._smooth(des, DT)
+        robot._qd_cmd = (q - robot._q_cmd) / DT
+        robot._q_cmd = q
+        arm.servoj(t, q, DT, robot.lookahead_s, robot.gain, clock=t)
+        why = arm.step(t, DT)
+        peak = max(peak, float(np.max(np.abs(arm.qd) / vmax)))
+        if why:
+            return peak, why
+    return peak, None
+
+
+@pytest.mark.parametrize("stall_s", [0.05, 0.2])
+def test_catching_up_after_a_stall_stays_below_the_joint_speed_limit(stall_s: float) -> None:
+    peak, why = rock_with_a_stall(None, stall_s)
+    assert why is None
+    assert peak < 0.95, peak  # >= 5 % of the limit to spare
+
+
+def test_the_former_speed_fraction_tripped_the_shoulder_after_a_stall() -> None:
+    peak, why = rock_with_a_stall(0.9, 0.05)
+    assert why is not None and why.startswith("joint speed limit: joint 1"), why
+    assert peak > 1.0
+
+
+def test_without_a_stall_the_shaping_does_not_limit_the_rocking() -> None:
+    """At the walk's need the default fraction leaves the target untouched: no lag added."""
+    peak, why = rock_with_a_stall(None, 0.0)
+    assert why is None and 0.55 < peak < 0.7
