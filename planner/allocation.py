@@ -164,6 +164,23 @@ class FormationHeading:
         return self.heading
 
 
+def heading_from_robots(team: Team, c: np.ndarray, positions: list[np.ndarray]) -> float:
+    """The formation heading whose cable directions best match where the robots are relative
+    to C (least squares about the vertical). The heading the planner starts from: it holds the
+    robots where they are, where a heading from the precession (undefined near upright) would
+    swing every anchor about C at the first setpoint."""
+    P = np.asarray(positions, float).reshape(-1, 3)
+    if not team.cable or P.shape[0] != len(team.robots) or not np.all(np.isfinite(P)):
+        raise CableError("heading_from_robots needs a cable team's finite robot positions")
+    u = team.directions(0.0)[:, :2]
+    w = P[:, :2] - np.asarray(c, float)[:2]
+    cross = float(np.sum(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]))
+    dot = float(np.sum(u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1]))
+    if math.hypot(cross, dot) < 1e-9:
+        raise CableError("the robots are straight above C: no formation heading")
+    return math.atan2(cross, dot)
+
+
 def force_at_c(obj: ObjectModel, q: np.ndarray, qd: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """3-vector force the robots apply at C (module docstring): lam[2:4] plus the vertical
     load from the moment balance about G. `qd` is accepted for the interface; the force

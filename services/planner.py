@@ -159,10 +159,25 @@ class PlannerService(ServiceBase):
         from planner.gait import Gait
 
         self.gait = Gait(self.obj, self.dep.gait_config(), np.asarray(state.C, float).copy())
-        from planner.allocation import FormationHeading, heading_from_psi
+        from planner.allocation import FormationHeading
 
-        self.formation = FormationHeading(heading_from_psi(state.psi))
+        self.formation = FormationHeading(self._start_heading(state))
         self.log.info("gait ready, C at %s", np.round(state.C, 3).tolist())
+
+    def _start_heading(self, state: ObjectState) -> float:
+        """The formation heading the gait starts from: for cable robots on arms or the ground,
+        the one they hold (near upright the precession is undefined, and a V turned to it
+        would swing every anchor about C at the first setpoint); else the lean heading."""
+        from planner.allocation import heading_from_psi, heading_from_robots
+        from planner.cables import CableError
+
+        if self.team.cable and self.flight is None:
+            try:
+                return heading_from_robots(self.team, state.C, [
+                    np.asarray(self.robot_pos[r.id], float) for r in self.team.robots])
+            except (KeyError, CableError):
+                pass
+        return heading_from_psi(state.psi)
 
     def _on_robot(self, key: str, msg) -> None:
         """Robot liveness only: a dict write on the zenoh thread, nothing queued."""
