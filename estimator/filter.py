@@ -205,6 +205,8 @@ class ObjectEstimator:
         self._stream_t: dict[str, float] = {}
         self._future_rejects = 0
         self._gated_mocap_run = 0
+        self._gated_quat_run = 0
+        self._t_mocap_ok = -math.inf
         self._seq = 0
         self._t_state = -math.inf
         self.reset()
@@ -474,6 +476,7 @@ class ObjectEstimator:
             yq, Hq = K.imu_quat_residual(self.ekf.x, R_meas, self.R_bi)
             y, H = K.stack(yg, Hg, yq, Hq)
             ok = self._update(y, H, self._R_imu, "imu", False)
+            quat_ok = ok
             if not ok:  # one of the two is bad: gate them one by one
                 ok = self._update(yg, Hg, self._R_gyro, "gyro", False)
                 if not ok and float(np.max(np.abs(yg))) < self.cfg.gyro_max_innovation:
@@ -486,7 +489,13 @@ class ObjectEstimator:
                 if not ok and first:
                     self._count("gated_gyro")
                 yq, Hq = K.imu_quat_residual(self.ekf.x, R_meas, self.R_bi)
-                ok = self._update(yq, Hq, self._R_quat, "imu_quat", first) or ok
+                quat_ok = self._update(yq, Hq, self._R_quat, "imu_quat", first)
+                ok = quat_ok or ok
+            if first:
+                self._gated_quat_run = 0 if quat_ok else self._gated_quat_run + 1
+                if (self._gated_quat_run >= self.cfg.reinit_after
+                        and item.t - self._t_mocap_ok < 0.2):
+                    self._realign_imu_yaw(R_meas)
             if self.c_height is not None and (self._last_c is None
                                               or item.t - self._last_c[0] > 0.1):
                 # no robot state: the known height of C still pins the nutation
@@ -501,6 +510,8 @@ class ObjectEstimator:
             y, H = K.mocap_residual(self.ekf.x, pos, R_meas, self.R_bm, self.r_bm,
                                     self.obj.radius)
             ok = self._update(y, H, self._R_mocap, "mocap", first)
+            if ok:
+                self._t_mocap_ok = item.t
             if first:
                 self._count("mocap")
                 self._gated_mocap_run = 0 if ok else self._gated_mocap_run + 1
@@ -521,6 +532,22 @@ class ObjectEstimator:
                 self._count("control_point")
         if ok:
             self._t_meas = item.t
+
+    def _realign_imu_yaw(self, R_meas: np.ndarray) -> None:
+        """Take the yaw of the IMU's reference frame from this sample against the mocap-held
+        orientation. The yaw offset is learnt only through the IMU's own updates, so one far
+        outside its prior (an uncalibrated IMU: any angle) has every IMU orientation gated and
+        is never learnt; while the mocap is accepted the orientation is known without the IMU,
+        and the offset is the rotation between the two."""
+        x = self.ekf.x
+        M = kinematics.body_rotation(x[:5]) @ self.R_bi @ np.asarray(R_meas, float).T
+        x[11] = math.atan2(M[1, 0], M[0, 0])
+        P = self.ekf.P
+        P[11, :] = 0.0
+        P[:, 11] = 0.0
+        P[11, 11] = 4.0 * (self.cfg.imu_quat_noise**2 + self.cfg.mocap_rot_noise**2)
+        self._gated_quat_run = 0
+        self._count("imu_yaw_realigned")
 
     # ----------------------------------------------------------------- initialisation
     def _initialize(self, item: _Item) -> bool:

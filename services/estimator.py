@@ -32,6 +32,8 @@ class EstimatorService(ServiceBase):
         self.est = None
         self.team = None
         self.robot_pos: dict[str, np.ndarray] = {}
+        self.robot_t: dict[str, float] = {}
+        self.t_c = -float("inf")  # the time of the last C pushed
         self.c_est: np.ndarray | None = None  # the last estimated C (the cables' hint)
         self.t_last_in = time.monotonic()
 
@@ -74,14 +76,21 @@ class EstimatorService(ServiceBase):
                                           quat=np.array(msg.quat)))
         elif isinstance(msg, RobotStateMsg):
             self.robot_pos[msg.robot_id] = np.array(msg.position)
+            self.robot_t[msg.robot_id] = msg.t_meas
             ids = [r.id for r in self.team.robots]
             if all(i in self.robot_pos for i in ids):  # C from where the robots are
                 from planner.allocation import c_from_robots
 
+                # C is known as of the oldest of the robots' latest states; two robots'
+                # interleaved stamps would otherwise run the C stream backwards
+                t_c = min(self.robot_t[i] for i in ids)
+                if t_c <= self.t_c:
+                    return
+                self.t_c = t_c
                 # cables as taut rods (what the gait relies on), C nearest the estimate
                 c, _ = c_from_robots(self.team, [self.robot_pos[i] for i in ids],
                                      c_hint=self.c_est, taut=True)
-                self.est.push_control_point(msg.t_meas, np.asarray(c, float))
+                self.est.push_control_point(t_c, np.asarray(c, float))
 
     def _publish(self, t: float) -> None:
         s = self.est.state(t)

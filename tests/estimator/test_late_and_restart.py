@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from dynamics import kinematics
 from estimator.filter import ObjectEstimator
@@ -172,3 +173,28 @@ def test_an_imu_only_start_is_not_valid_until_the_position_is_known(obj, truth):
     assert st.valid
     c = [s for s in later if isinstance(s, ControlPointSample)][-1]
     assert np.linalg.norm(st.C - np.asarray(c.position)) < 0.01
+
+
+def test_an_uncalibrated_imu_yaw_is_learnt_from_the_mocap(obj, truth):
+    """The IMU's reference yaw 0.3 rad from the configured one (its prior std is 0.05): every
+    IMU orientation is gated at first, and the offset cannot be learnt from gated updates. The
+    filter takes it from the mocap-held orientation, and the IMU is fused again."""
+    obs = EstimatedObserver(obj, seed=2, mode="fused", yaw_error=0.3)
+    est = obs.estimator
+    true_offset = obs.imu_spec.yaw_offset
+    assert abs(est.cfg.imu_yaw_offset - true_offset) == pytest.approx(0.3)
+    gated_at = {}
+    for t, y in zip(truth.t, truth.y, strict=True):
+        if t > 4.0:
+            break
+        _feed(est, obs.sample(float(t), y))
+        if abs(t - 2.0) < 1e-9:
+            gated_at[2.0] = est.counters.get("gated_imu_quat", 0)
+    assert est.counters.get("imu_yaw_realigned", 0) >= 1
+    assert abs(math.remainder(est.ekf.x[11] - true_offset, math.tau)) < math.radians(1.0)
+    # fused again: (almost) no IMU orientation gated in the last 2 s of 200 samples
+    assert est.counters.get("gated_imu_quat", 0) - gated_at[2.0] <= 5
+    st = est.state(4.0)
+    k = int(np.searchsorted(truth.t, 4.0))
+    R_err = kinematics.body_rotation(st.q).T @ kinematics.body_rotation(truth.y[k][:5])
+    assert math.degrees(math.acos(min(1.0, (np.trace(R_err) - 1) / 2))) < 1.0
