@@ -618,7 +618,7 @@ class URRobot(Robot):
             self._servo_stop(f"extrapolated target left the workspace: {e}")
             return
         if self.servo_smoothing:
-            q = self._smooth(q, period)
+            q = self._smooth(q, period, qd_sp + qdd_sp * dt)
         if not self._link_alive(c):  # before _io_lock: the locks are taken r, then io
             return
         try:
@@ -666,16 +666,23 @@ class URRobot(Robot):
         self.mode = "link-lost"
         self._event(f"link lost ({why}): streaming stopped, reconnecting")
 
-    def _smooth(self, q_des: np.ndarray, step: float) -> np.ndarray:
+    def _smooth(self, q_des: np.ndarray, step: float,
+                qd_ref: np.ndarray | None = None) -> np.ndarray:
         """Never stream what the arm cannot follow: the joint target moves at most at
         `servo_speed_frac` of each joint's speed limit and changes its rate by at most
-        `servo_accel` rad/s^2. Inactive in normal tracking; after a stall of this thread (a
-        late setpoint, a loaded machine) it turns a jump into a ramp instead of a stop.
-        Why 0.7 and not 0.9: an arm catching up with a target that moves at v overshoots v
-        (a critically damped servo with velocity feed-forward by e^-2, ~14 %; the emulator's
-        servo, saturating at the joint acceleration, by ~30 % at 15 rad/s^2): with 0.9 every
-        catch-up after a stall of >= 50 ms tripped the shoulder's speed limit (a protective
-        stop in WALK); 0.7 peaks at ~0.91 of the limit, and the walk needs <= 0.6."""
+        `servo_accel` rad/s^2. In normal tracking it passes q_des through (moving at the
+        setpoint's own joint rate qd_ref); after a stall (a late setpoint, a loaded machine)
+        it closes the gap along a braking curve, v = qd_ref + sign(e) min(|e|/step,
+        sqrt(2 a_b |e|)) with a_b = servo_accel / 2, so the command arrives without
+        overshoot. (The former rule, v = e/step clipped to the acceleration bound, is a
+        bang-bang loop without braking: after a catch-up it overshot by v^2/2a, ~9 deg at the
+        elbow, and kept oscillating; near the workspace edge that swung the TCP 10 cm up and
+        down until the elbow hit its speed limit: a protective stop.)
+        Why 0.7 of the speed limit and not 0.9: an arm catching up with a target that moves
+        at v overshoots v (a critically damped servo with velocity feed-forward by e^-2,
+        ~14 %; more where the drives saturate): with 0.9 every catch-up after a stall of
+        >= 50 ms tripped the shoulder's speed limit in the emulator; 0.7 peaks at ~0.91 of the
+        limit, and the walk needs <= 0.6."""
         if self._q_cmd is None:
             try:
                 q_prev = np.asarray(self._rcall("getActualQ"))
@@ -684,11 +691,14 @@ class URRobot(Robot):
             v_prev = np.zeros(6)
         else:
             q_prev, v_prev = self._q_cmd, self._qd_cmd
+        ref = np.zeros(6) if qd_ref is None else np.asarray(qd_ref, dtype=float)
         vmax = self.servo_speed_frac * np.asarray(self.model.qd_max)
-        v = np.clip((q_des - q_prev) / step, -vmax, vmax)
+        e = q_des - (q_prev + ref * step)  # what is left if the command moves at qd_ref
+        close = np.minimum(np.abs(e) / step, np.sqrt(self.servo_accel * np.abs(e)))
+        v = np.clip(ref + np.sign(e) * close, -vmax, vmax)
         dv = self.servo_accel * step
         v = np.clip(v, v_prev - dv, v_prev + dv)
-        if np.any(np.abs(q_prev + v * step - q_des) > 1e-9):
+        if np.any(np.abs(q_prev + v * step - q_des) > 1e-6):
             self.counters["servo_limited"] += 1
         return q_prev + v * step
 

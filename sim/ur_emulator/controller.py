@@ -176,6 +176,10 @@ class URControllerEmulator:
         self._link_down_until = 0.0
         self.rate_hz = RATE_HZ
         self.late_ticks = 0
+        # controller time at which this emulator itself last ran late (descheduled): inputs
+        # the client sent meanwhile may sit unread in our sockets, so the RTDE watchdog
+        # measures silence only from then on (a real controller is never descheduled)
+        self.stalled_at = -1.0
         self._pose_cache = self.arm.tcp_pose()
         self._speed_cache = self.arm.tcp_speed()
         self._pose_tick = self._speed_tick = 0
@@ -573,6 +577,8 @@ class URControllerEmulator:
             t_next += dt
             steps = 0
             while True:
+                if time.monotonic() - t_next > 0.01:  # catching up: we were descheduled
+                    self.stalled_at = self.t
                 with self.lock:
                     self._tick(dt)
                 self._publish()  # every tick, as a controller does (a burst when catching up)
@@ -617,7 +623,7 @@ class URControllerEmulator:
         # watchdog (rtde_set_watchdog): inputs must keep arriving
         if self.program_running and self.watchdog_hz > 0:
             last = self.input_seen.get(self.watchdog_var, self.watchdog_last)
-            if self.t - max(last, self.watchdog_last) > 1.0 / self.watchdog_hz:
+            if self.t - max(last, self.watchdog_last, self.stalled_at) > 1.0 / self.watchdog_hz:
                 self._event(f"RTDE watchdog: {self.watchdog_var} silent, program paused")
                 self._end_program("rtde watchdog")
                 self.runtime_state = RUNTIME_PAUSED

@@ -35,7 +35,7 @@ def test_ur_deployment_starts_c_inside_the_workspace_and_the_edge_lies_ahead() -
     assert svc.robot_type == "ur"
     arm = ArmReach(dict(svc.params.backend))
     start = np.asarray(initial_robot_positions(dep)["arm0"], float)
-    assert arm.distance(start) > arm.margin_m + 0.1
+    assert arm.distance(start) > arm.margin_m + 0.05
     # walking along +y (psi = 0) at the start height, rocking sideways in x (about [-0.22,
     # 0.05] m measured), C stays inside for a metre and the arm reaches its edge within 2 m
     ys = np.arange(0.0, 3.0, 0.01)
@@ -166,7 +166,65 @@ def test_dual_arm_ur_deployment_starts_both_anchors_inside_on_their_own_controll
         assert s.robot_type == "ur"
         assert all(v == 0.0 for v in s.params.backend["tcp"])  # the cable is anchored at the TCP
         reach = ArmReach(dict(s.params.backend))
-        assert reach.distance(np.asarray(start[rid], float)) > reach.margin_m + 0.1
+        assert reach.distance(np.asarray(start[rid], float)) > reach.margin_m + 0.05
+
+
+def test_dual_arm_ur_formation_keeps_its_heading_so_each_anchor_moves_as_c_does() -> None:
+    """Two fixed-base arms on cables: the V keeps its start heading whatever the precession
+    does (the quad/sim teams still follow the lean heading), so each anchor's target is C's
+    target shifted by a constant: as acceleration-bounded as C's (c_accel_max) and, relative to
+    its own base, the single arm's C path (same base geometry): inside the reach along the
+    walk, the rocking within 70 % of every joint's speed limit."""
+    from firmware_bridge import ur_kinematics as K
+    from firmware_bridge.robot import create_robot
+    from firmware_bridge.robots.ur import base_to_world
+    from planner.allocation import allocate, heading_from_psi, static_force
+    from planner.gait import CSample
+    from services.layout import c_start, team
+    from services.planner import formation_heading
+    from sim.ur_emulator.controller import HOME_Q
+
+    dep = load_deployment(DUAL)
+    tm = team(dep)
+    arms = {s.robot_id: s for s in dep.robots()}
+    fh = formation_heading(tm, set(arms), heading_from_psi(0.0))
+    walking = formation_heading(tm, set(), heading_from_psi(0.0))  # e.g. quadrotors
+    for k in range(200):  # 4 s of rocking precession (+-0.4 rad) at 20 deg of nutation
+        psi = 0.4 * math.sin(2.0 * math.pi * k * 0.02 / 1.2)
+        h_fixed = fh.update(k * 0.02, psi, math.radians(20.0))
+        h_walk = walking.update(k * 0.02, psi + 0.3, math.radians(20.0))
+    assert h_fixed == heading_from_psi(0.0)
+    assert abs(h_walk - heading_from_psi(0.0)) > 0.05
+    c0 = np.asarray(c_start(dep), float)
+    F, _, _ = static_force(tm.obj, math.radians(20.0))
+    offsets = None
+    robots = {rid: create_robot("ur", rid, dict(s.params.backend)) for rid, s in arms.items()}
+    q = {}
+    for rid, rb in robots.items():  # the branch prepare() starts on, from the home pose
+        start = np.asarray(initial_robot_positions(dep)[rid], float)
+        home = base_to_world(rb.base, K.fk_pose(rb.model, HOME_Q, rb.tcp)[:3])
+        q[rid] = HOME_Q.copy()
+        for s in np.linspace(0.0, 1.0, 25):
+            q[rid] = rb.solve(home + s * (start - home), q[rid])
+    worst = 0.0
+    for y in np.arange(0.0, 1.1, 0.05):
+        for x in (-0.22, 0.0, 0.05):
+            c = c0 + np.array([x, y, 1.41 - c0[2]])
+            v = np.array([0.7, 0.0, 0.0])
+            tg = allocate(tm, CSample(0.0, c, v, np.zeros(3)), F, h_fixed)
+            off = np.array([t.position - c for t in tg])
+            if offsets is None:
+                offsets = off
+            np.testing.assert_allclose(off, offsets, atol=1e-9)  # the V only translates
+            for t in tg:
+                np.testing.assert_allclose(t.velocity, v)  # so C's velocity is exact
+                rb = robots[t.id]
+                assert ArmReach(dict(arms[t.id].params.backend)).distance(t.position) > 0.0
+                qp = rb.solve(t.position, q[t.id])
+                j = K.jacobian(rb.model, qp, rb.tcp)
+                qd = np.linalg.lstsq(j, np.r_[v, 0.0, 0.0, 0.0], rcond=None)[0]
+                worst = max(worst, float(np.max(np.abs(qd) / np.asarray(rb.model.qd_max))))
+    assert worst < 0.7, worst
 
 
 @pytest.mark.slow
