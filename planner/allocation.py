@@ -141,7 +141,9 @@ class FormationHeading:
     robots really hold the cables) that swing twists the object and feeds back into psi
     (the tip-forward from upright diverges in spin). So the heading is held while the
     nutation is below `min_nutation` and otherwise follows at most `max_rate` (rad/s) through
-    a first-order lag of `tau` seconds: a walk turns the formation, a step does not."""
+    a first-order lag of `tau` seconds: a walk turns the formation, a step does not.
+    `max_rate` = 0 holds the heading fixed (a formation of fixed-base arms: the V translates
+    with C, so every anchor's target is C's target shifted, as smooth as C's)."""
 
     def __init__(self, heading: float, tau: float = 3.0, max_rate: float = math.radians(10.0),
                  min_nutation: float = math.radians(10.0)) -> None:

@@ -105,6 +105,19 @@ class ArmReach:
         return float(self.workspace.distance_to_edge(world_to_base(self.base, p_world)))
 
 
+def formation_heading(team, fixed_base: set[str], heading: float):
+    """The formation heading filter of a team (planner.allocation.FormationHeading). A cable
+    formation held only by fixed-base arms (ids in `fixed_base`) keeps its start heading: its
+    bases cannot follow a V that turns with the precession (the anchors would swing about C and
+    out of the arms' workspace), and each anchor then moves exactly as the shaped C target
+    does. Every other team follows the lean heading slowly (the default)."""
+    from planner.allocation import FormationHeading
+
+    if team.cable and all(r.id in fixed_base for r in team.robots):
+        return FormationHeading(heading, max_rate=0.0)
+    return FormationHeading(heading)
+
+
 class PlannerService(ServiceBase):
     kind = "planner"
     tick_hz = 50.0
@@ -159,9 +172,8 @@ class PlannerService(ServiceBase):
         from planner.gait import Gait
 
         self.gait = Gait(self.obj, self.dep.gait_config(), np.asarray(state.C, float).copy())
-        from planner.allocation import FormationHeading
-
-        self.formation = FormationHeading(self._start_heading(state))
+        self.formation = formation_heading(self.team, set(self.reach),
+                                           self._start_heading(state))
         self.log.info("gait ready, C at %s", np.round(state.C, 3).tolist())
 
     def _start_heading(self, state: ObjectState) -> float:
@@ -258,7 +270,7 @@ class PlannerService(ServiceBase):
             elif act == "abort":
                 self._abort(now, f"{tg.id}: C target outside the workspace ({d:.3f} m)")
         phase = str(self.gait.phase)
-        flown = self._flight_targets(now, c.position, targets)
+        flown = self._flight_targets(now, c, targets, state, force)
         for tg in targets:
             pos, vel = np.asarray(tg.position, float), np.asarray(tg.velocity, float)
             sp_phase = phase
@@ -278,15 +290,26 @@ class PlannerService(ServiceBase):
                 acceleration=acc.tolist(), deadline=now + self.p.deadline_s,
                 t_pub=time.monotonic(), seq=self.seq, phase=sp_phase))
 
-    def _flight_targets(self, now: float, c: np.ndarray, targets: list) -> dict:
+    def _flight_targets(self, now: float, c, targets: list, state: ObjectState,
+                        force: np.ndarray) -> dict:
         """The flying robots' targets through the flight plan (empty without flying robots);
-        starts the gait once a pending start's pre-tension is done."""
+        starts the gait once a pending start's pre-tension is done. With the flight's
+        `feedforward = "measured"` each vehicle's acceleration feed-forward balances the load
+        of the object's current state on its measured cable (FlightPlan.loads), plus C's
+        planned acceleration."""
         if self.flight is None:
             return {}
         fl = self.flight
         fl.on_gait(now, str(self.gait.phase))
-        out = fl.targets(now, c, {tg.id: (tg.position, tg.velocity) for tg in targets},
-                         self.robot_pos, {tg.id: tg.tension_n for tg in targets})
+        loads, c_acc = None, None
+        if fl.config.feedforward == "measured":
+            gh = np.asarray(state.C, float) - np.asarray(state.G, float)
+            n = float(np.linalg.norm(gh))
+            loads = fl.loads(state.C, force, gh / n if n > 1e-9 else None, self.robot_pos)
+            c_acc = np.asarray(c.acceleration, float)
+        out = fl.targets(now, c.position, {tg.id: (tg.position, tg.velocity) for tg in targets},
+                         self.robot_pos, {tg.id: tg.tension_n for tg in targets},
+                         c_acceleration=c_acc, loads=loads)
         if self.start_pending and fl.phase == "TAUT":
             self.start_pending = False
             ans = self.gait.command("start", now)
