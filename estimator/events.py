@@ -1,71 +1,95 @@
-"""Step events of rock and walk (paper Sec. V-B): the end of a step, when the spin rate phi_dot
-crosses zero at a spin extreme (the object is at rest: time to tilt), and the middle of a step,
-when the spin phi crosses zero (the equilibrium: time to correct the nutation).
+"""Step events from the object state (Sec. V-B): the end of a step, when the spin rate crosses
+zero at an extreme of the rocking, and the middle of a step, when the spin crosses zero.
 
-The detector is shared by the estimator, the truth of the simulations and, if it wants, the
-planner (which sits above the estimator and may import it). Crossing times are interpolated
-linearly between samples; events must alternate sides, which removes the chatter of a noisy
-estimate around a crossing.
+Both detections use hysteresis so that noisy estimates cannot chatter:
+- the sign of the spin rate flips only once |phi_dot| exceeds `rate_band` on the other side, and
+  only at an extreme with |phi| >= `min_extreme` (a small wobble is no step);
+- the sign of the spin flips only once |phi| exceeds `spin_band` on the other side;
+- events must alternate end, middle, end, ... and an event is refused within `refractory`
+  seconds of the previous one.
+A Schmitt trigger of band b on a signal with noise sigma fires falsely with a probability that
+falls like exp(-b^2 / 2 sigma^2) per sample; the detection delay is b / |slope| (phi_ddot at the
+extreme, phi_dot at the middle), a few milliseconds for the bands below.
+
+The one detector of the project: the gait times its tilts by it (planner.gait), the estimator
+reports the events of its state by it, and the simulations' truth is cut into steps by it.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 
-class StepEventDetector:
-    """Detects end-of-step and middle-of-step events in a stream (t, phi, phi_dot)."""
+@dataclass
+class StepEvent:
+    """A detected event: kind 'end' (extreme of the rocking) or 'middle' (phi = 0)."""
 
-    def __init__(self, phi_min: float = math.radians(2.0),
-                 phidot_min: float = math.radians(5.0), min_interval: float = 0.15) -> None:
-        self.phi_min = phi_min
-        self.phidot_min = phidot_min
-        self.min_interval = min_interval
-        self._prev: tuple[float, float, float] | None = None
-        self._last_end: tuple[float, float] | None = None     # (t, sign of phi)
-        self._last_mid: tuple[float, float] | None = None     # (t, sign of phi_dot)
-        self.steps = 0
+    t: float
+    kind: str
+    phi: float       # spin at detection (rad)
+    phi_dot: float   # spin rate at detection (rad/s)
+    side: int        # end: sign of phi at the extreme (+1/-1); middle: sign of phi_dot
+    extreme: float   # end: spin at the extreme (rad, tracked); middle: 0
+    index: int       # number of end events so far (the step count)
+
+    def to_dict(self) -> dict:
+        return {"t": self.t, "kind": self.kind, "phi": self.phi, "phi_dot": self.phi_dot,
+                "side": self.side, "extreme": self.extreme, "step": self.index}
+
+
+class StepDetector:
+    """Feeds on (t, phi, phi_dot) samples; returns the events they complete."""
+
+    def __init__(self, rate_band: float = 0.04, spin_band: float = math.radians(0.4),
+                 min_extreme: float = math.radians(0.5), refractory: float = 0.08) -> None:
+        if rate_band <= 0 or spin_band <= 0:
+            raise ValueError("hysteresis bands must be > 0")
+        self.rate_band = rate_band
+        self.spin_band = spin_band
+        self.min_extreme = min_extreme
+        self.refractory = refractory
+        self.reset()
 
     def reset(self) -> None:
-        self._prev = None
+        self._rate_sign = 0
+        self._spin_sign = 0
+        self._peak = 0.0
+        self._last_kind = ""
+        self._last_t = -math.inf
+        self.steps = 0
 
-    def update(self, t: float, phi: float, phidot: float) -> list[dict]:
-        """Feed one sample (t increasing); returns the events found since the previous one:
-        {"t", "kind": "end"|"middle", "phi", "phi_dot", "side" (+1/-1), "step"}."""
-        out: list[dict] = []
-        if not (math.isfinite(t) and math.isfinite(phi) and math.isfinite(phidot)):
+    def update(self, t: float, phi: float, phi_dot: float) -> list[StepEvent]:
+        out: list[StepEvent] = []
+        if not (math.isfinite(phi) and math.isfinite(phi_dot)):
             return out
-        prev = self._prev
-        if prev is not None and t <= prev[0]:
-            return out
-        self._prev = (t, phi, phidot)
-        if prev is None:
-            return out
-        t0, phi0, pd0 = prev
-        if (pd0 > 0.0) != (phidot > 0.0) and pd0 != phidot:
-            a = pd0 / (pd0 - phidot)
-            te = t0 + a * (t - t0)
-            phie = phi0 + a * (phi - phi0)
-            side = 1.0 if phie > 0 else -1.0
-            ok = abs(phie) >= self.phi_min
-            if ok and self._last_end is not None:
-                ok = side != self._last_end[1] and te - self._last_end[0] >= self.min_interval
-            if ok:
-                self._last_end = (te, side)
+        # extreme tracking: the largest |phi| since the last middle
+        if abs(phi) > abs(self._peak):
+            self._peak = phi
+        # spin rate with hysteresis
+        if self._rate_sign == 0:
+            if abs(phi_dot) > self.rate_band:
+                self._rate_sign = 1 if phi_dot > 0 else -1
+        elif self._rate_sign * phi_dot < -self.rate_band:
+            self._rate_sign = -self._rate_sign
+            # the rate turned: an extreme of sign -new_rate_sign just passed
+            side = -self._rate_sign
+            if (abs(self._peak) >= self.min_extreme and self._peak * side > 0
+                    and self._last_kind != "end" and t - self._last_t >= self.refractory):
                 self.steps += 1
-                out.append({"t": te, "kind": "end", "phi": phie, "phi_dot": 0.0,
-                            "side": side, "step": self.steps})
-        if (phi0 > 0.0) != (phi > 0.0) and phi0 != phi:
-            a = phi0 / (phi0 - phi)
-            tm = t0 + a * (t - t0)
-            pdm = pd0 + a * (phidot - pd0)
-            side = 1.0 if pdm > 0 else -1.0
-            ok = abs(pdm) >= self.phidot_min
-            if ok and self._last_mid is not None:
-                ok = side != self._last_mid[1] and tm - self._last_mid[0] >= self.min_interval
-            if ok:
-                self._last_mid = (tm, side)
-                out.append({"t": tm, "kind": "middle", "phi": 0.0, "phi_dot": pdm,
-                            "side": side, "step": self.steps})
-        out.sort(key=lambda e: e["t"])
+                out.append(StepEvent(t, "end", phi, phi_dot, side, self._peak, self.steps))
+                self._last_kind = "end"
+                self._last_t = t
+        # spin with hysteresis
+        if self._spin_sign == 0:
+            if abs(phi) > self.spin_band:
+                self._spin_sign = 1 if phi > 0 else -1
+        elif self._spin_sign * phi < -self.spin_band:
+            self._spin_sign = -self._spin_sign
+            if self._last_kind == "end" and t - self._last_t >= self.refractory:
+                out.append(StepEvent(t, "middle", phi, phi_dot, self._spin_sign, 0.0,
+                                     self.steps))
+                self._last_kind = "middle"
+                self._last_t = t
+            self._peak = phi
         return out

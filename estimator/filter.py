@@ -44,7 +44,7 @@ from dynamics import kinematics
 from dynamics.object import ObjectModel
 from dynamics.state import ObjectState
 from estimator import _kernels as K
-from estimator.events import StepEventDetector
+from estimator.events import StepDetector
 from estimator.types import ControlPointSample, ImuSample, MocapPose
 
 NX = K.NX
@@ -199,7 +199,7 @@ class ObjectEstimator:
         self._Qc = np.diag(q)
         self.counters: dict[str, int] = {}
         self.events: list[dict] = []
-        self._detector = StepEventDetector()
+        self._detector = StepDetector()
         self._tracker = _CTracker(c.c_jerk, c.c_noise)
         self._last_c: tuple[float, np.ndarray] | None = None
         self._stream_t: dict[str, float] = {}
@@ -306,7 +306,7 @@ class ObjectEstimator:
         if t > self._t_state:
             self._t_state = t
             for ev in self._detector.update(t, st.phi, st.phi_dot):
-                self.events.append(ev)
+                self.events.append(ev.to_dict())
             if len(self.events) > 400:
                 del self.events[:200]
         return st

@@ -35,8 +35,8 @@ from dynamics.energy import amplitude_energy, oscillation_energy
 from dynamics.kinematics import points
 from dynamics.object import ObjectModel
 from dynamics.state import ObjectState
+from estimator.events import StepDetector, StepEvent
 from planner.energy_control import EnergyController
-from planner.events import StepDetector, StepEvent
 from planner.heading import Guidance, HeadingController, heading_of, wrap
 from planner.trajectory import CTrajectory, Move, min_jerk_duration
 from planner.wrench import contact_force_at_g, friction_usage, lateral_limits, tilt_frame

@@ -23,7 +23,7 @@ from dynamics import dae, kinematics
 from dynamics.energy import amplitude_energy, oscillation_energy
 from dynamics.object import ObjectModel
 from estimator import _kernels as K
-from estimator.events import StepEventDetector
+from estimator.events import StepDetector
 from estimator.types import ControlPointSample, ImuSample, MocapPose
 
 G_VEC = np.array([0.0, 0.0, -1.0])
@@ -281,7 +281,7 @@ def scripted_walk(obj: ObjectModel, duration: float, nutation: float = math.radi
     y = np.concatenate([q, qd])
     n = int(round(duration / dt))
     e_des = amplitude_energy(obj, nutation, amplitude)
-    det = StepEventDetector()
+    det = StepDetector()
     c_base = dae.c_position(q, obj.params)[:2].copy()
     tilt: tuple[float, np.ndarray, np.ndarray] | None = None  # (start, from, displacement)
     ts = np.empty(n + 1)
@@ -320,7 +320,8 @@ def scripted_walk(obj: ObjectModel, duration: float, nutation: float = math.radi
         if tilt is not None and t1 >= tilt[0] + tilt_time:
             c_base = tilt[1] + tilt[2]
             tilt = None
-        for ev in det.update(t1, float(y[4]), float(y[9])):
+        for step_event in det.update(t1, float(y[4]), float(y[9])):
+            ev = step_event.to_dict()
             events.append(ev)
             if ev["kind"] == "end" and tilt is None:
                 e = oscillation_energy(obj, y[:5], y[5:])

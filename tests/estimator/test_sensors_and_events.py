@@ -5,10 +5,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from dynamics import dae, kinematics
 from estimator import _kernels as K
-from estimator.events import StepEventDetector
+from estimator.events import StepDetector
 from sim.sensors import (
     ControlPointModel,
     ImuModel,
@@ -101,32 +102,46 @@ def test_control_point_model(obj, truth):
     assert np.allclose(np.std(d, axis=0), 0.0002, rtol=0.2)
 
 
-def test_detector_on_a_sine():
-    w = 2 * math.pi / 1.5
-    det = StepEventDetector()
-    evs = []
-    for t in np.arange(0.0, 6.0, 0.01):
-        evs += det.update(float(t), 0.4 * math.cos(w * t), -0.4 * w * math.sin(w * t))
-    ends = [e for e in evs if e["kind"] == "end"]
-    mids = [e for e in evs if e["kind"] == "middle"]
-    # extremes at k * T/2, zero crossings at T/4 + k * T/2 (the first extreme is at t = 0)
-    assert len(ends) == 7 and len(mids) == 8
-    for i, e in enumerate(ends):
-        assert abs(e["t"] - 0.75 * (i + 1)) < 1e-3
-        assert e["side"] == (1.0 if (i + 1) % 2 == 0 else -1.0)
-    for i, e in enumerate(mids):
-        assert abs(e["t"] - (0.375 + 0.75 * i)) < 1e-3
-    assert [e["step"] for e in ends] == list(range(1, 8))
+def _rocking(t, amp=0.6981317, period=1.6):  # 40 deg
+    w = 2 * math.pi / period
+    return amp * math.sin(w * t), amp * w * math.cos(w * t)
 
 
-def test_detector_does_not_chatter_on_noise():
-    rng = np.random.default_rng(0)
-    w = 2 * math.pi / 1.5
-    det = StepEventDetector()
-    evs = []
-    for t in np.arange(0.0, 15.0, 0.005):
-        evs += det.update(float(t), 0.4 * math.cos(w * t) + 0.003 * rng.standard_normal(),
-                          -0.4 * w * math.sin(w * t) + 0.03 * rng.standard_normal())
-    assert sum(e["kind"] == "end" for e in evs) == 19
-    assert sum(e["kind"] == "middle" for e in evs) == 20
+@pytest.mark.parametrize("sigma", [0.0, 1.0])
+def test_step_events_at_extremes_and_zero_crossings_with_noise(sigma):
+    rng = np.random.default_rng(3)
+    det = StepDetector()
+    ev = []
+    for t in np.arange(0.0, 8.0, 0.01):
+        phi, pd = _rocking(t)
+        phi += sigma * rng.normal(0, math.radians(0.3))
+        pd += sigma * rng.normal(0, math.radians(0.6))
+        ev += det.update(float(t), phi, pd)
+    ends = [e for e in ev if e.kind == "end"]
+    mids = [e for e in ev if e.kind == "middle"]
+    # extremes at 0.4 + 0.8 k, zero crossings at 0.8 k (k >= 1); 10 of each in 8 s
+    assert len(ends) == 10 and len(mids) == 9
+    for k, e in enumerate(ends):
+        assert abs(e.t - (0.4 + 0.8 * k)) < 0.03
+        assert e.side == (1 if k % 2 == 0 else -1)
+        assert abs(abs(e.extreme) - math.radians(40)) < math.radians(1.5)
+    for k, e in enumerate(mids):
+        assert abs(e.t - 0.8 * (k + 1)) < 0.03
+    kinds = [e.kind for e in ev]
+    assert all(a != b for a, b in zip(kinds, kinds[1:], strict=False))  # alternate
+
+
+def test_step_detector_ignores_noise_at_rest():
+    rng = np.random.default_rng(1)
+    det = StepDetector()
+    ev = []
+    for t in np.arange(0.0, 20.0, 0.01):
+        ev += det.update(float(t), rng.normal(0, math.radians(0.1)),
+                         rng.normal(0, math.radians(0.6)))
+    assert ev == []
+
+
+def test_step_detector_ignores_non_finite_samples():
+    det = StepDetector()
     assert det.update(1.0, float("nan"), 0.0) == []
+    assert det.update(1.01, 0.1, float("inf")) == []

@@ -11,7 +11,6 @@ import pytest
 from dynamics.kinematics import configuration, consistent_velocity
 from dynamics.object import PRESETS
 from planner.energy_control import AffineRLS, EnergyController, design_gains
-from planner.events import StepDetector
 from planner.heading import Guidance, HeadingController, wrap
 from planner.pumping import pumping_fit, pumping_gradient
 from planner.trajectory import MIN_JERK_PEAK_ACC, CTrajectory, Move, min_jerk_duration
@@ -71,46 +70,6 @@ def test_trajectory_superposition_fold_and_halt():
     _, v_at, _ = tr2.eval(0.2)
     tr2.halt(0.2, 0.2)
     assert np.allclose(tr2.eval(0.2 + 1e-7)[1], v_at, atol=1e-4)
-
-
-# ---------------------------------------------------------------- events
-def _rocking(t, amp=0.6981317, period=1.6):  # 40 deg
-    w = 2 * math.pi / period
-    return amp * math.sin(w * t), amp * w * math.cos(w * t)
-
-
-@pytest.mark.parametrize("sigma", [0.0, 1.0])
-def test_step_events_at_extremes_and_zero_crossings_with_noise(sigma):
-    rng = np.random.default_rng(3)
-    det = StepDetector()
-    ev = []
-    for t in np.arange(0.0, 8.0, 0.01):
-        phi, pd = _rocking(t)
-        phi += sigma * rng.normal(0, math.radians(0.3))
-        pd += sigma * rng.normal(0, math.radians(0.6))
-        ev += det.update(float(t), phi, pd)
-    ends = [e for e in ev if e.kind == "end"]
-    mids = [e for e in ev if e.kind == "middle"]
-    # extremes at 0.4 + 0.8 k, zero crossings at 0.8 k (k >= 1); 10 of each in 8 s
-    assert len(ends) == 10 and len(mids) == 9
-    for k, e in enumerate(ends):
-        assert abs(e.t - (0.4 + 0.8 * k)) < 0.03
-        assert e.side == (1 if k % 2 == 0 else -1)
-        assert abs(abs(e.extreme) - math.radians(40)) < math.radians(1.5)
-    for k, e in enumerate(mids):
-        assert abs(e.t - 0.8 * (k + 1)) < 0.03
-    kinds = [e.kind for e in ev]
-    assert all(a != b for a, b in zip(kinds, kinds[1:], strict=False))  # alternate
-
-
-def test_step_detector_ignores_noise_at_rest():
-    rng = np.random.default_rng(1)
-    det = StepDetector()
-    ev = []
-    for t in np.arange(0.0, 20.0, 0.01):
-        ev += det.update(float(t), rng.normal(0, math.radians(0.1)),
-                         rng.normal(0, math.radians(0.6)))
-    assert ev == []
 
 
 # ---------------------------------------------------------------- energy control
