@@ -28,6 +28,7 @@ import numpy as np
 
 FLIGHT_PHASES = ("FORMATION", "PRETENSION", "TAUT", "SLACKEN", "LAND", "DONE")
 TIGHT_M = 0.01  # a vehicle this close to its cable's length from C holds a tight cable
+TAUT_SLACK_M = 0.05  # with the cables taut (TAUT), a cable counts as tight unless this slack
 WALKING = ("TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE")
 
 
@@ -52,6 +53,13 @@ class FlightConfig:
     land_s: float = 1.0
     max_speed: float = 2.0
     vehicle_mass_kg: float = 0.0
+    feedforward: str = "planned"
+
+    # feedforward: "planned" feeds the allocation's planned tension while the vehicle is
+    # measured at its cable's length from the planned C; "measured" feeds the load of the
+    # current object state on the measured cables (FlightPlan.loads) plus C's planned
+    # acceleration: the object's tension grows as it leans, and only a feed-forward that
+    # follows the current state cancels that negative stiffness
 
     def validate(self) -> None:
         for k in ("pretension_s", "slacken_s", "catch_s", "land_s", "max_speed"):
@@ -62,8 +70,46 @@ class FlightConfig:
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be >= 0 m, got {v}")
+        if self.feedforward not in ("planned", "measured"):
+            raise ValueError(f"feedforward must be 'planned' or 'measured', got "
+                             f"{self.feedforward!r}")
         if not (math.isfinite(self.abort_hold_s) and self.abort_hold_s >= 0):
             raise ValueError(f"abort_hold_s must be >= 0 s, got {self.abort_hold_s}")
+
+
+def cable_loads(c: np.ndarray, force: np.ndarray, g_hat: np.ndarray | None,
+                measured: Mapping[str, np.ndarray | None],
+                lengths: Mapping[str, float], slack_tol: float = TIGHT_M
+                ) -> dict[str, np.ndarray]:
+    """The force (world, N) the object puts on each robot now: the force `force` the robots
+    must apply at C (force_at_c of the current state) shared by the tight cables, those whose
+    robot is measured within `slack_tol` of its cable's length from C, along their *measured*
+    directions, up to the ground share along `g_hat` (tensions >= 0). A robot on a slack cable
+    feels nothing. This is what the vehicle's position loop would otherwise have to discover
+    as a position error: the object's tension grows as it leans (a negative stiffness)."""
+    c = np.asarray(c, float)
+    ids, dirs = [], []
+    for rid, length in lengths.items():
+        m = measured.get(rid)
+        if m is None:
+            continue
+        r = np.asarray(m, float) - c
+        d = float(np.linalg.norm(r))
+        if d > 1e-6 and np.all(np.isfinite(r)) and d >= length - slack_tol:
+            ids.append(rid)
+            dirs.append(r / d)
+    out = {rid: np.zeros(3) for rid in lengths}
+    F = np.asarray(force, float)
+    if not ids or not np.all(np.isfinite(F)):
+        return out
+    U = np.array(dirs)
+    cols = [U.T]
+    if g_hat is not None:
+        cols.append(-np.asarray(g_hat, float).reshape(3, 1))
+    x = np.linalg.lstsq(np.hstack(cols), F, rcond=None)[0]
+    for k, rid in enumerate(ids):
+        out[rid] = -max(float(x[k]), 0.0) * U[k]  # the cable pulls its robot toward C
+    return out
 
 
 def min_jerk(x: float) -> tuple[float, float]:
@@ -173,18 +219,31 @@ class FlightPlan:
         return 0.0, 0.0
 
     # --- targets ------------------------------------------------------------------------------
+    def loads(self, c: np.ndarray, force: np.ndarray, g_hat: np.ndarray | None,
+              measured: Mapping[str, np.ndarray | None]) -> dict[str, np.ndarray]:
+        """cable_loads for this team's cable robots (for `targets(loads=...)`), from the
+        object's estimated C and force at C now: with the cables taut (TAUT) a cable counts as
+        tight unless TAUT_SLACK_M slack (the measured vehicle lags), else within TIGHT_M."""
+        lengths = {rid: float(n) for rid, n in zip(self.ids, self.lengths, strict=True)
+                   if n is not None}
+        tol = TAUT_SLACK_M if self.phase == "TAUT" else TIGHT_M
+        return cable_loads(c, force, g_hat, measured, lengths, tol)
+
     def targets(self, t: float, c: np.ndarray,
                 taut: Mapping[str, tuple[np.ndarray, np.ndarray]],
                 measured: Mapping[str, np.ndarray | None],
                 tensions: Mapping[str, float] | None = None,
-                c_acceleration: np.ndarray | None = None
+                c_acceleration: np.ndarray | None = None,
+                loads: Mapping[str, np.ndarray] | None = None
                 ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Each robot's (position, velocity, acceleration) target at t from its taut formation
         target (the allocation's) and C, with the catch blend from where the vehicle was
         measured when its target was first followed; the acceleration is C's (the formation
         translates with C) while tensioned, plus the expected
         tension forward while the vehicle is measured at its cable's length from C (a slack
-        vehicle fed forward would fly off). DONE: no targets."""
+        vehicle fed forward would fly off). `loads` (cable_loads of the current object state
+        and the measured vehicles), when given, replaces the planned `tensions`: the
+        acceleration that balances the load the vehicle feels now. DONE: no targets."""
         self.advance(t)
         if self.phase == "DONE":
             return {}
@@ -209,7 +268,11 @@ class FlightPlan:
                 m = measured.get(rid)
                 tight = m is not None and float(np.linalg.norm(np.asarray(m, float) - c)) >= (
                     length - TIGHT_M)
-                if cf.vehicle_mass_kg > 0 and tensions is not None and tight and s > 0:
+                if cf.vehicle_mass_kg > 0 and loads is not None:
+                    if self.phase in ("PRETENSION", "TAUT"):  # SLACKEN: paid out, no load
+                        acc = acc - np.asarray(loads.get(rid, np.zeros(3)), float) / (
+                            cf.vehicle_mass_kg)
+                elif cf.vehicle_mass_kg > 0 and tensions is not None and tight and s > 0:
                     acc = acc + float(tensions.get(rid, 0.0)) / cf.vehicle_mass_kg * u
             ct = self._catch.get(rid)
             if ct is None:

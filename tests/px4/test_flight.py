@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from planner.flight import FlightConfig, FlightPlan, min_jerk, slack_point
+from planner.flight import FlightConfig, FlightPlan, cable_loads, min_jerk, slack_point
 
 C = np.array([0.0, 0.0, 0.96])
 TAUT = {"q0": (np.array([-0.87, -0.29, 1.40]), np.zeros(3)),
@@ -132,6 +132,52 @@ def test_tension_feed_forward_only_on_a_tight_cable() -> None:
     fl2.pretension(0.0)
     out = fl2.targets(1.5, C, TAUT, slack, {"q0": 1.45, "q1": 1.45})
     assert all(np.allclose(v[2], 0.0) for v in out.values())
+
+
+def test_cable_loads_share_the_force_at_c_on_the_measured_cables() -> None:
+    """The loads balance the force at C up to a ground share along GC, along the measured
+    cables; a cable measured short of its length carries nothing; as the object leans further
+    (more force needed at C) the loads grow with it."""
+    g_hat = np.array([0.0, 0.6, 0.8])
+    lengths = {rid: _len(rid) for rid in TAUT}
+    meas = {rid: v[0] for rid, v in TAUT.items()}
+    F = np.array([0.0, -1.2, 1.9])
+    loads = cable_loads(C, F, g_hat, meas, lengths)
+    pull = -(loads["q0"] + loads["q1"])  # what the cables apply at C
+    resid = pull - F  # = s * g_hat, the ground's share
+    s = float(resid @ g_hat)
+    assert np.allclose(resid, s * g_hat, atol=1e-9)
+    for rid in TAUT:  # each load pulls its vehicle toward C along its measured cable
+        u = (meas[rid] - C) / _len(rid)
+        assert np.linalg.norm(np.cross(loads[rid], u)) < 1e-9 and loads[rid] @ u < 0
+    more = cable_loads(C, 1.5 * F, g_hat, meas, lengths)
+    assert np.linalg.norm(more["q0"]) > 1.4 * np.linalg.norm(loads["q0"])
+    short = dict(meas, q1=C + 0.8 * (meas["q1"] - C))
+    one = cable_loads(C, F, g_hat, short, lengths)
+    assert np.allclose(one["q1"], 0.0) and np.linalg.norm(one["q0"]) > 0
+
+
+def test_measured_feed_forward_balances_the_load_and_stops_on_slacken() -> None:
+    fl = plan(vehicle_mass_kg=0.25, pretension_s=1.0, slacken_s=1.0, feedforward="measured")
+    fl.pretension(0.0)
+    fl.targets(1.5, C, TAUT, {})
+    assert fl.phase == "TAUT"
+    meas = {rid: v[0] for rid, v in TAUT.items()}
+    F = np.array([0.0, -1.2, 1.9])
+    g_hat = np.array([0.0, 0.6, 0.8])
+    loads = fl.loads(C, F, g_hat, meas)
+    a_c = np.array([0.5, 0.0, 0.0])
+    out = fl.targets(2.0, C, TAUT, meas, c_acceleration=a_c, loads=loads)
+    for rid in TAUT:
+        assert np.allclose(out[rid][2], a_c - loads[rid] / 0.25)
+    # with the cables taut a vehicle lagging 3 cm inside its length still counts as tight
+    lag = dict(meas, q0=C + (1.0 - 0.03 / _len("q0")) * (meas["q0"] - C))
+    assert np.linalg.norm(fl.loads(C, F, g_hat, lag)["q0"]) > 0
+    fl.slacken(3.0)
+    out = fl.targets(3.1, C, TAUT, meas, loads=loads)
+    assert all(np.allclose(v[2], 0.0) for v in out.values())  # paid out: no load to balance
+    with pytest.raises(ValueError, match="feedforward"):
+        FlightConfig(feedforward="guess").validate()
 
 
 def test_bad_config_is_refused() -> None:

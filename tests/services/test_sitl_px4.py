@@ -141,14 +141,23 @@ def test_one_link_lost_mid_walk_the_other_holds_gait_aborts_both_land(tmp_path: 
         assert _ended_landed(log, rid), rid
 
 
-@pytest.mark.xfail(strict=True, reason="the swing-up's first tilts drop the object: the "
-                   "vehicles sag ~10 cm under the cable load and cannot follow the kicks "
-                   "(docs/px4.md, Status)")
 def test_sitl_walks_20_steps_with_two_quadrotors(tmp_path: Path) -> None:
+    """The flagship walk: pre-tension, tip-forward, swing-up, >= 20 WALK steps, stop, raise,
+    slacken, land, with the vehicles' feed-forward balancing the load of the current object
+    state (planner.flight feedforward = "measured"); the object never falls, the vehicles carry
+    it at ~27 % thrust, track their targets within 10 cm rms and end landed and disarmed."""
     pytest.importorskip("mavsdk")
     from cli.commands.sitl import run_sitl
 
     rep = run_sitl("dual-quad-cable", "px4", 60.0, tmp_path)  # 20 steps fit in 60 s
-    assert rep["steps"] >= 20 and not rep["fell"]
+    assert rep["steps"] >= 20 and not rep["fell"], rep
+    on_disk = json.loads((tmp_path / "report.json").read_text())
+    assert on_disk["phases"][-3:] == ["STOP", "RAISE", "IDLE"], on_disk["phases"]
+    log = RunLog(tmp_path / "run.mcap")
     for rid in QUADS:
-        assert not rep["robots"][rid]["final_armed"]
+        rb = rep["robots"][rid]
+        assert not rb["final_armed"] and not rb["final_in_air"]
+        assert 24.0 < rb["thrust_pct_mean"] < 32.0
+        assert rb["tracking_error_m_rms"] < 0.10
+        assert _phases(log, rid)[-2:] == ["SLACKEN", "LAND"]
+        assert _ended_landed(log, rid), rid
