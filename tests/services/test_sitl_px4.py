@@ -152,7 +152,8 @@ def test_sitl_walks_20_steps_with_two_quadrotors(tmp_path: Path) -> None:
     rep = run_sitl("dual-quad-cable", "px4", 60.0, tmp_path)  # 20 steps fit in 60 s
     assert rep["steps"] >= 20 and not rep["fell"], rep
     on_disk = json.loads((tmp_path / "report.json").read_text())
-    assert on_disk["phases"][-3:] == ["STOP", "RAISE", "IDLE"], on_disk["phases"]
+    ph = on_disk["phases"]  # STOP is skipped when the rocking is already below 2.5 deg
+    assert "WALK" in ph and ph[-2:] == ["RAISE", "IDLE"], ph
     log = RunLog(tmp_path / "run.mcap")
     for rid in QUADS:
         rb = rep["robots"][rid]
