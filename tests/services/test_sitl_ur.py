@@ -229,13 +229,10 @@ def test_dual_arm_ur_formation_keeps_its_heading_so_each_anchor_moves_as_c_does(
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-@pytest.mark.xfail(strict=True, reason="the cable allocation re-aims the V with the object's "
-                   "heading and force: in SWING_UP the anchors swing ~0.4 m sideways (and drift "
-                   "~0.9 m in ABORT), beyond what the fixed bases hold: an edge stop, then a "
-                   "protective stop (docs/ur.md, dual-arm-cable)")
 def test_sitl_dual_arm_cable_walks_with_two_ur10_in_step(tmp_path: Path) -> None:
-    """Two UR10 (127.0.0.1, 127.0.0.2) through ur_rtde hold the V of cables: the walk goes on,
-    and the two arms follow their (simultaneous) setpoints with the same lag. Bound 15 ms: both
+    """Two UR10 (127.0.0.1, 127.0.0.2) through ur_rtde hold the V of cables (its heading fixed,
+    so the anchors move as C does): >= 20 walking steps in 45 s (32 and 34 measured), no abort,
+    no refused setpoint, and the two arms follow their (simultaneous) setpoints with the same lag. Bound 15 ms: both
     setpoints come from one C sample, so a lag difference shears the V by v * dlag, 1 cm at
     the anchors' ~0.7 m/s peak (0.6 deg of the V on 1 m cables); the state sampling of the two
     robot services at 100 Hz alone leaves a few ms."""
@@ -245,7 +242,7 @@ def test_sitl_dual_arm_cable_walks_with_two_ur10_in_step(tmp_path: Path) -> None
 
     rep = run_sitl("dual-arm-cable", "ur", 45.0, tmp_path)
     assert not rep["fell"] and "ABORT" not in rep["phases"], rep.get("phases")
-    assert rep["steps"] >= 10
+    assert rep["steps"] >= 20
     log = RunLog(tmp_path / "run.mcap")
     lags = {}
     for rid in ("arm0", "arm1"):
