@@ -232,10 +232,10 @@ def test_dual_arm_ur_formation_keeps_its_heading_so_each_anchor_moves_as_c_does(
 def test_sitl_dual_arm_cable_walks_with_two_ur10_in_step(tmp_path: Path) -> None:
     """Two UR10 (127.0.0.1, 127.0.0.2) through ur_rtde hold the V of cables (its heading fixed,
     so the anchors move as C does): >= 20 walking steps in 45 s (32 and 34 measured), no abort,
-    no refused setpoint, and the two arms follow their (simultaneous) setpoints with the same lag. Bound 15 ms: both
-    setpoints come from one C sample, so a lag difference shears the V by v * dlag, 1 cm at
-    the anchors' ~0.7 m/s peak (0.6 deg of the V on 1 m cables); the state sampling of the two
-    robot services at 100 Hz alone leaves a few ms."""
+    no refused setpoint, and the two arms follow their (simultaneous) setpoints with the same
+    lag. Bound 15 ms: both setpoints come from one C sample, so a lag difference shears the V
+    by v * dlag, 1 cm at the anchors' ~0.7 m/s peak (0.6 deg of the V on 1 m cables); the
+    state sampling of the two robot services at 100 Hz alone leaves a few ms."""
     pytest.importorskip("rtde_control")
     from analysis.report import RunLog
     from cli.commands.sitl import run_sitl
