@@ -237,7 +237,10 @@ def test_protective_stop_is_detected_and_recovered_through_the_dashboard(emulato
         assert emulator.get("program_running")
         # and it works again, from where the arm stopped
         here = (await rb.state()).position
-        lag, rms = await _stream(rb, here, 1.0, amp=0.02)
+        try:
+            lag, rms = await _stream(rb, here, 1.0, amp=0.02)
+        except SetpointRejected as e:
+            raise AssertionError((str(e), rb.events[-12:], emulator.get("events")[-14:])) from e
         assert rms < 0.01 and lag < 0.2, (lag, rms)
         await rb.finish()
         await rb.close()
@@ -292,7 +295,10 @@ def test_lost_link_stops_the_servo_and_reconnects(emulator) -> None:
         await asyncio.sleep(0.3)
         assert rb.mode == "hold", (rb.events, emulator.get("events")[-8:])
         here = (await rb.state()).position
-        lag, rms = await _stream(rb, here, 1.0, amp=0.02)
+        try:
+            lag, rms = await _stream(rb, here, 1.0, amp=0.02)
+        except SetpointRejected as e:
+            raise AssertionError((str(e), rb.events[-12:], emulator.get("events")[-14:])) from e
         assert rms < 0.01 and lag < 0.2, (lag, rms)
         await rb.finish()
         await rb.close()
