@@ -102,9 +102,11 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
 
     # the world and the load, as services/sim.py
     atts = []
+    be_off = []  # the backend's attachment_offset: setpoints and states are of that point
     for r in tm.robots:
         be = dict(robots[r.id].params.backend)
         off = np.asarray(be.get("attachment_offset", [0, 0, 0]), float)
+        be_off.append(off.copy())
         if r.attachment == "caging":
             off = off + r.offset
         atts.append(Attachment(r.attachment, off, r.cable_length))
@@ -135,7 +137,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
             p0 = slack_point(c0, np.asarray(starts[r.id], float), r.cable_length, fcfg.slack_m)
         else:
             p0 = np.asarray(starts[r.id], float)
-        m = Multirotor(mp, p0 - atts[i].offset)
+        m = Multirotor(mp, p0 - be_off[i])
         apply_gains(m, table)
         m.armed, m.on_ground, m.ground_z = True, False, -10.0
         m.thrust = m.thrust_sp = mp.hover_thrust
@@ -224,7 +226,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
                     p, v, a = out[rid]
                     targets_now[rid] = (p, v, a)
                     pending.append((t + latency_s, i, PositionTarget(
-                        p - atts[i].offset, v.copy(), a.copy())))
+                        p - be_off[i], v.copy(), a.copy())))
             if trace:
                 tr_rows.append([t, *tr["q"], *tr["C"], float(gait.energy.setpoint) if hasattr(
                     gait.energy, "setpoint") else 0.0, tr["energy_osc"],
@@ -242,7 +244,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
                 sp_vehicle[i] = sp
         # the robot states (vehicle position, EKF2 ~ truth) reach the planner, 50 Hz
         if k % 20 == 1:
-            measured.append((t + latency_s, {rid: vehicles[i].position + atts[i].offset
+            measured.append((t + latency_s, {rid: vehicles[i].position + be_off[i]
                                              for i, rid in enumerate(ids)}))
         # the sim service's tick, 200 Hz: couple, drive the world, the load
         if k % 5 == 1:
@@ -270,7 +272,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
                 thr[i].append(v.thrust_pct)
                 rid = ids[i]
                 if flight.phase == "TAUT" and rid in targets_now:
-                    e = v.position + atts[i].offset - targets_now[rid][0]
+                    e = v.position + be_off[i] - targets_now[rid][0]
                     err2[i] += float(e @ e)
                     nerr[i] += 1
         if t > duration + t_end_max + 30:

@@ -59,7 +59,8 @@ class FlightConfig:
     # measured at its cable's length from the planned C; "measured" feeds the load of the
     # current object state on the measured cables (FlightPlan.loads) plus C's planned
     # acceleration: the object's tension grows as it leans, and only a feed-forward that
-    # follows the current state cancels that negative stiffness
+    # follows the current state cancels that negative stiffness (a caging robot: C's
+    # planned acceleration only)
 
     def validate(self) -> None:
         for k in ("pretension_s", "slacken_s", "catch_s", "land_s", "max_speed"):
@@ -227,7 +228,7 @@ class FlightPlan:
         lengths = {rid: float(n) for rid, n in zip(self.ids, self.lengths, strict=True)
                    if n is not None}
         tol = TAUT_SLACK_M if self.phase == "TAUT" else TIGHT_M
-        return cable_loads(c, force, g_hat, measured, lengths, tol)
+        return cable_loads(c, force, g_hat, measured, lengths, tol) if lengths else {}
 
     def targets(self, t: float, c: np.ndarray,
                 taut: Mapping[str, tuple[np.ndarray, np.ndarray]],
