@@ -162,3 +162,20 @@ def test_sitl_walks_20_steps_with_two_quadrotors(tmp_path: Path) -> None:
         assert rb["tracking_error_m_rms"] < 0.10
         assert _phases(log, rid)[-2:] == ["SLACKEN", "LAND"]
         assert _ended_landed(log, rid), rid
+
+
+def test_sitl_single_quad_caging_walks_20_steps(tmp_path: Path) -> None:
+    """single-quad-caging with one PX4 quadrotor (1.5 kg, C on its U-shaped end-effector):
+    take-off 1 m behind the object, onto C, >= 20 WALK steps, stop, raise, land; the object
+    never falls, the vehicle tracks within 10 cm rms and ends landed and disarmed."""
+    pytest.importorskip("mavsdk")
+    from cli.commands.sitl import run_sitl
+
+    rep = run_sitl("single-quad-caging", "px4", 60.0, tmp_path)
+    assert rep["steps"] >= 20 and not rep["fell"], rep
+    on_disk = json.loads((tmp_path / "report.json").read_text())
+    assert "WALK" in on_disk["phases"] and on_disk["phases"][-2:] == ["RAISE", "IDLE"]
+    rb = rep["robots"]["quad0"]
+    assert rb["type"] == "px4" and not rb["final_armed"] and not rb["final_in_air"]
+    assert rb["tracking_error_m_rms"] < 0.10
+    assert _ended_landed(RunLog(tmp_path / "run.mcap"), "quad0")
