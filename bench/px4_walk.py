@@ -48,7 +48,7 @@ from services.config import load_deployment  # noqa: E402
 from services.layout import c_start, initial_robot_positions, q_start, team  # noqa: E402
 from sim.px4_emulator.coupling import Attachment, ObjectLoad  # noqa: E402
 from sim.px4_emulator.multirotor import Multirotor, MultirotorParams, PositionTarget  # noqa: E402
-from sim.px4_emulator.params import ParamTable  # noqa: E402
+from sim.px4_emulator.params import ParamTable, apply_gains  # noqa: E402
 from sim.world import World  # noqa: E402
 
 VEHICLE_DT = 0.004  # the emulator's physics tick (250 Hz)
@@ -66,19 +66,6 @@ def _kv(items: list[str]) -> dict:
         except (ValueError, SyntaxError):
             out[k.strip()] = v.strip()
     return out
-
-
-def apply_gains(m: Multirotor, p: ParamTable) -> None:
-    """The emulator's Px4Emulator._apply_gains: PX4 parameters -> controller gains."""
-    g = m.gains
-    g.xy_p, g.z_p = float(p["MPC_XY_P"]), float(p["MPC_Z_P"])
-    g.xy_vel_p, g.xy_vel_i = float(p["MPC_XY_VEL_P_ACC"]), float(p["MPC_XY_VEL_I_ACC"])
-    g.xy_vel_d = float(p["MPC_XY_VEL_D_ACC"])
-    g.z_vel_p, g.z_vel_i = float(p["MPC_Z_VEL_P_ACC"]), float(p["MPC_Z_VEL_I_ACC"])
-    g.xy_vel_max = float(p["MPC_XY_VEL_MAX"])
-    g.z_vel_max_up, g.z_vel_max_dn = float(p["MPC_Z_VEL_MAX_UP"]), float(p["MPC_Z_VEL_MAX_DN"])
-    g.tilt_max_deg = float(p["MPC_TILTMAX_AIR"])
-    g.thr_min, g.thr_max = float(p["MPC_THR_MIN"]), float(p["MPC_THR_MAX"])
 
 
 def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
@@ -138,7 +125,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         else:
             p0 = np.asarray(starts[r.id], float)
         m = Multirotor(mp, p0 - be_off[i])
-        apply_gains(m, table)
+        apply_gains(m.gains, table)
         m.armed, m.on_ground, m.ground_z = True, False, -10.0
         m.thrust = m.thrust_sp = mp.hover_thrust
         vehicles.append(m)

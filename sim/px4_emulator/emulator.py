@@ -38,7 +38,7 @@ from firmware_bridge.frames import (
     yaw_world_to_ned,
 )
 from sim.px4_emulator.multirotor import Multirotor, MultirotorParams, PositionTarget
-from sim.px4_emulator.params import INT32, ParamTable, wire_to_int
+from sim.px4_emulator.params import INT32, ParamTable, apply_gains, wire_to_int
 
 # PX4 custom modes: (main, sub) -> custom_mode = main << 16 | sub << 24
 MODES: dict[str, tuple[int, int]] = {
@@ -477,15 +477,7 @@ class Px4Emulator:
                 self._disarm("auto disarm preflight")
 
     def _apply_gains(self) -> None:
-        g, p = self.model.gains, self.params
-        g.xy_p, g.z_p = float(p["MPC_XY_P"]), float(p["MPC_Z_P"])
-        g.xy_vel_p, g.xy_vel_i = float(p["MPC_XY_VEL_P_ACC"]), float(p["MPC_XY_VEL_I_ACC"])
-        g.xy_vel_d = float(p["MPC_XY_VEL_D_ACC"])
-        g.z_vel_p, g.z_vel_i = float(p["MPC_Z_VEL_P_ACC"]), float(p["MPC_Z_VEL_I_ACC"])
-        g.xy_vel_max = float(p["MPC_XY_VEL_MAX"])
-        g.z_vel_max_up, g.z_vel_max_dn = float(p["MPC_Z_VEL_MAX_UP"]), float(p["MPC_Z_VEL_MAX_DN"])
-        g.tilt_max_deg = float(p["MPC_TILTMAX_AIR"])
-        g.thr_min, g.thr_max = float(p["MPC_THR_MIN"]), float(p["MPC_THR_MAX"])
+        apply_gains(self.model.gains, self.params)
 
     def _target(self, now: float) -> PositionTarget | None:
         m = self.model

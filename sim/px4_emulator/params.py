@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sim.px4_emulator.multirotor import ControlGains
 
 INT32 = 6  # MAV_PARAM_TYPE_INT32
 REAL32 = 9  # MAV_PARAM_TYPE_REAL32
@@ -110,3 +114,16 @@ class ParamTable:
 
     def wire_value(self, p: Param) -> float:
         return int_to_wire(int(p.value)) if p.type == INT32 else float(p.value)
+
+
+def apply_gains(g: ControlGains, p: ParamTable) -> None:
+    """PX4's multicopter position-control parameters -> the model's controller gains (the
+    emulator on every PARAM_SET, the offline harness once)."""
+    g.xy_p, g.z_p = float(p["MPC_XY_P"]), float(p["MPC_Z_P"])
+    g.xy_vel_p, g.xy_vel_i = float(p["MPC_XY_VEL_P_ACC"]), float(p["MPC_XY_VEL_I_ACC"])
+    g.xy_vel_d = float(p["MPC_XY_VEL_D_ACC"])
+    g.z_vel_p, g.z_vel_i = float(p["MPC_Z_VEL_P_ACC"]), float(p["MPC_Z_VEL_I_ACC"])
+    g.xy_vel_max = float(p["MPC_XY_VEL_MAX"])
+    g.z_vel_max_up, g.z_vel_max_dn = float(p["MPC_Z_VEL_MAX_UP"]), float(p["MPC_Z_VEL_MAX_DN"])
+    g.tilt_max_deg = float(p["MPC_TILTMAX_AIR"])
+    g.thr_min, g.thr_max = float(p["MPC_THR_MIN"]), float(p["MPC_THR_MAX"])
