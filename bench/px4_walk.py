@@ -181,11 +181,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
             if t >= 1.0 and flight.phase == "FORMATION" and not start_pending:
                 flight.pretension(now)
                 start_pending = True
-            loads, c_acc = None, None  # as services/planner.py _flight_targets
-            if fcfg.feedforward == "measured":
-                gh = st.C - st.G
-                loads = flight.loads(st.C, force, gh / np.linalg.norm(gh), robot_pos)
-                c_acc = cs.acceleration
+            loads, c_acc = flight.feedforward(st.C, st.G, force, cs.acceleration, robot_pos)
             out = flight.targets(now, cs.position, {tg.id: (tg.position, tg.velocity)
                                                     for tg in tgs}, robot_pos,
                                  {tg.id: tg.tension_n for tg in tgs},

@@ -230,6 +230,19 @@ class FlightPlan:
         tol = TAUT_SLACK_M if self.phase == "TAUT" else TIGHT_M
         return cable_loads(c, force, g_hat, measured, lengths, tol) if lengths else {}
 
+    def feedforward(self, c: np.ndarray, g: np.ndarray, force: np.ndarray,
+                    c_acceleration: np.ndarray, measured: Mapping[str, np.ndarray | None]
+                    ) -> tuple[dict[str, np.ndarray] | None, np.ndarray | None]:
+        """(loads, c_acceleration) for `targets` from the object state now (C, the contact
+        point G, the force at C) and C's planned acceleration: both None unless the config's
+        `feedforward` is "measured" (then the planned tensions are fed instead)."""
+        if self.config.feedforward != "measured":
+            return None, None
+        gh = np.asarray(c, float) - np.asarray(g, float)
+        n = float(np.linalg.norm(gh))
+        loads = self.loads(c, force, gh / n if n > 1e-9 else None, measured)
+        return loads, np.asarray(c_acceleration, float)
+
     def targets(self, t: float, c: np.ndarray,
                 taut: Mapping[str, tuple[np.ndarray, np.ndarray]],
                 measured: Mapping[str, np.ndarray | None],

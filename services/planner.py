@@ -301,12 +301,7 @@ class PlannerService(ServiceBase):
             return {}
         fl = self.flight
         fl.on_gait(now, str(self.gait.phase))
-        loads, c_acc = None, None
-        if fl.config.feedforward == "measured":
-            gh = np.asarray(state.C, float) - np.asarray(state.G, float)
-            n = float(np.linalg.norm(gh))
-            loads = fl.loads(state.C, force, gh / n if n > 1e-9 else None, self.robot_pos)
-            c_acc = np.asarray(c.acceleration, float)
+        loads, c_acc = fl.feedforward(state.C, state.G, force, c.acceleration, self.robot_pos)
         out = fl.targets(now, c.position, {tg.id: (tg.position, tg.velocity) for tg in targets},
                          self.robot_pos, {tg.id: tg.tension_n for tg in targets},
                          c_acceleration=c_acc, loads=loads)

@@ -188,3 +188,20 @@ def test_bad_config_is_refused() -> None:
     with pytest.raises(ValueError, match="lengths"):
         FlightPlan(["a"], [1.0, 2.0])
     assert math.isfinite(FlightConfig().max_speed)
+
+
+def test_feedforward_inputs_follow_the_config() -> None:
+    """FlightPlan.feedforward: the loads along G->C of the current state and C's acceleration
+    with feedforward = "measured", nothing with "planned" (the planned tensions are fed)."""
+    meas = {rid: v[0] for rid, v in TAUT.items()}
+    F = np.array([0.0, -1.2, 1.9])
+    G = C - np.array([0.0, 0.6, 0.8]) * 1.3
+    a_c = np.array([0.5, 0.0, 0.0])
+    fl = plan(vehicle_mass_kg=0.25, pretension_s=1.0, feedforward="measured")
+    fl.pretension(0.0)
+    fl.targets(1.5, C, TAUT, {})
+    loads, acc = fl.feedforward(C, G, F, a_c, meas)
+    want = fl.loads(C, F, np.array([0.0, 0.6, 0.8]), meas)
+    assert set(loads) == set(want) and all(np.allclose(loads[k], want[k]) for k in want)
+    assert any(np.linalg.norm(v) > 0 for v in loads.values()) and np.allclose(acc, a_c)
+    assert plan(vehicle_mass_kg=0.25).feedforward(C, G, F, a_c, meas) == (None, None)
