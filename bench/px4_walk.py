@@ -46,7 +46,7 @@ from planner.flight import FlightConfig, FlightPlan, slack_point  # noqa: E402
 from planner.gait import Gait  # noqa: E402
 from services.config import load_deployment  # noqa: E402
 from services.layout import c_start, initial_robot_positions, q_start, team  # noqa: E402
-from sim.px4_emulator.coupling import Attachment, ObjectLoad  # noqa: E402
+from sim.px4_emulator.coupling import AccelerationFilter, Attachment, ObjectLoad  # noqa: E402
 from sim.px4_emulator.multirotor import Multirotor, MultirotorParams, PositionTarget  # noqa: E402
 from sim.px4_emulator.params import ParamTable, apply_gains  # noqa: E402
 from sim.world import World  # noqa: E402
@@ -130,13 +130,15 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         m.thrust = m.thrust_sp = mp.hover_thrust
         vehicles.append(m)
     sp_vehicle = [PositionTarget(v.position.copy()) for v in vehicles]
+    accel = AccelerationFilter(len(vehicles))
+    kin_acc = [np.zeros(3) for _ in vehicles]  # --ideal: the acceleration of the setpoint path
     load.update_hooks(c0, [v.position for v in vehicles], [True] * len(vehicles),
                       [True] * len(vehicles))
 
     gait = Gait(obj, gcfg, c0.copy())
     formation = FormationHeading(heading_from_psi(float(q_start(dep)[2])))
     params = np.array(obj.params, float)
-    pending: deque = deque()  # (t_arrive, i, PositionTarget)
+    pending: deque = deque()  # (t_arrive, i, PositionTarget, C's planned acceleration)
     measured: deque = deque()  # (t_arrive, {id: position})
     robot_pos: dict[str, np.ndarray] = {}
     targets_now: dict[str, tuple] = {}
@@ -209,7 +211,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
                     p, v, a = out[rid]
                     targets_now[rid] = (p, v, a)
                     pending.append((t + latency_s, i, PositionTarget(
-                        p - be_off[i], v.copy(), a.copy())))
+                        p - be_off[i], v.copy(), a.copy()), cs.acceleration.copy()))
             if trace:
                 tr_rows.append([t, *tr["q"], *tr["C"], float(gait.energy.setpoint) if hasattr(
                     gait.energy, "setpoint") else 0.0, tr["energy_osc"],
@@ -223,8 +225,9 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         if t >= next_stream - 1e-9:
             next_stream += STREAM_DT
             while pending and pending[0][0] <= t:
-                _, i, sp = pending.popleft()
+                _, i, sp, a_kin = pending.popleft()
                 sp_vehicle[i] = sp
+                kin_acc[i] = a_kin
         # the robot states (vehicle position, EKF2 ~ truth) reach the planner, 50 Hz
         if k % 20 == 1:
             measured.append((t + latency_s, {rid: vehicles[i].position + be_off[i]
@@ -233,7 +236,8 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         if k % 5 == 1:
             vp = [v.position.copy() for v in vehicles]
             world.set_robots(t, [load.attachment_point(i, p) for i, p in enumerate(vp)],
-                             [v.velocity.copy() for v in vehicles])
+                             [v.velocity.copy() for v in vehicles],
+                             accel.update([v.acceleration for v in vehicles], SIM_DT))
             trw = world.truth()
             F = np.asarray(force_at_c(obj, world.y[:5], world.y[5:], world.lam), float)
             gh = trw["C"] - trw["G"]
@@ -247,6 +251,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
                     if np.all(np.isfinite(sp.position)):
                         v.position = sp.position.copy()
                         v.velocity = np.asarray(sp.velocity, float).copy()
+                        v.acceleration = kin_acc[i].copy()
                     thr[i].append(v.thrust_pct)
                     continue
                 v.control(sp_vehicle[i], VEHICLE_DT)
@@ -270,6 +275,8 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         "steps": len(walk), "all_steps": len(gait.steps), "net_m": net,
         "amplitude_deg_mean": float(np.degrees(ext.mean())) if len(ext) else 0.0,
         "amplitude_deg_std": float(np.degrees(ext.std())) if len(ext) else 0.0,
+        "swingup_amplitude_deg_max": float(np.degrees(max(
+            (abs(s.extreme) for s in gait.steps if s.phase == "SWING_UP"), default=0.0))),
         "fell": bool(world.fell), "nutation_max_deg": math.degrees(nut_max),
         "phases": list(gait.phases), "flight_phase": flight.phase,
         "abort_reason": next((e.get("reason") for e in gait.events if e.get("kind") == "abort"),

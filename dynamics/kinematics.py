@@ -93,6 +93,28 @@ def nutation_at(obj: ObjectModel, c_height: float, phi: float) -> float:
     return math.atan2(a, L) + math.acos(c_height / rho)
 
 
+def height_about_contact(g: np.ndarray, radius: float, position: np.ndarray,
+                         velocity: np.ndarray, acceleration: np.ndarray
+                         ) -> tuple[float, float, float] | None:
+    """Height of C, and its rate and acceleration, for C's horizontal motion (position,
+    velocity, acceleration; the first two components are used) with the object turning about
+    the contact point g: C on the sphere |C - g| = radius. The body point at G is at rest while
+    the object rolls, so C's velocity is normal to GC and its height follows its horizontal
+    motion; a robot that holds C rigidly (a taut cable, a gripper) must be sent that height,
+    not the one last measured. None where C would not be above g (|C' - g'| near radius)."""
+    d = np.asarray(position, float)[:2] - np.asarray(g, float)[:2]
+    v = np.asarray(velocity, float)[:2]
+    a = np.asarray(acceleration, float)[:2]
+    s2 = radius * radius - float(d @ d)
+    if not s2 > (0.05 * radius) ** 2:
+        return None
+    s = math.sqrt(s2)
+    dv = float(d @ v)
+    vz = -dv / s
+    az = -(float(v @ v) + float(d @ a)) / s - dv * dv / (s2 * s)
+    return float(g[2]) + s, vz, az
+
+
 def configuration(obj: ObjectModel, c: np.ndarray, nutation: float | None = None,
                   phi: float = 0.0, psi: float = 0.0) -> np.ndarray:
     """q with C exactly at `c` (3-vector) and the given spin and precession.

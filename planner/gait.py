@@ -20,8 +20,12 @@ the trajectory of the control point C it produces.
   or spin out of bounds, slip or lift-off at G judged from the contact force, stale state).
 
 Pure: time comes in with the state (`update`) and with `sample(t)`; no clocks. The height of C is
-not prescribed (it follows the object, C being the body point (R, 0, L)): samples carry the
-height last measured, with zero vertical velocity and acceleration.
+not the planner's to choose (it follows the object, C being the body point (R, 0, L)), but a robot
+that holds C rigidly must be sent it: with `c_height = "contact"` the samples put C on the sphere
+about the contact point G through the measured C (the body point at G is at rest while the object
+rolls, so C's velocity is normal to GC), with the height's rate and acceleration; "measured" sends
+the height last measured with zero vertical rate (before: a taut cable then held C at the old
+height during a move, and the tip-forward crept instead of tipping).
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from dynamics.energy import amplitude_energy, oscillation_energy
-from dynamics.kinematics import points
+from dynamics.kinematics import height_about_contact, points
 from dynamics.object import ObjectModel
 from dynamics.state import ObjectState
 from estimator.events import StepDetector, StepEvent
@@ -101,6 +105,10 @@ class GaitConfig:
     spin_min_nutation: float = 8.0
     stale_after: float = 0.25         # state older than this at sample time -> ABORT (s)
     slip_time: float = 0.06           # slip or lift-off must last this long to ABORT (s)
+    # the height of C in the samples: "contact" C on the sphere about G through the measured C
+    # (its height follows the planned horizontal motion, as for a robot holding C rigidly);
+    # "measured" the height last measured, with zero vertical rate (C's height left free)
+    c_height: str = "measured"
     check_contact: bool = True        # judge slip/lift-off from the contact force at G
     contact_every: int = 2            # ... at every n-th state update
 
@@ -120,6 +128,8 @@ class GaitConfig:
             raise ValueError(f"upright ({self.upright}) must be in (0, nutation) deg")
         if not self.friction > 0:
             raise ValueError(f"friction must be > 0, got {self.friction}")
+        if self.c_height not in ("contact", "measured"):
+            raise ValueError(f"c_height must be 'contact' or 'measured', got {self.c_height!r}")
         if self.tilt_mode not in ("model", "y_g"):
             raise ValueError(f"tilt_mode must be 'model' or 'y_g', got {self.tilt_mode!r}")
         if not 0.0 <= self.loss_guess < 1.0:
@@ -218,6 +228,7 @@ class Gait:
         self._desired: float | None = None
         self._steer = 0.0
         self._c_z = float(np.asarray(c0, float)[2])
+        self._pivot: tuple[np.ndarray, float] | None = None  # (G, |GC|) of the last state
         self._slip_since: float | None = None
         self._last_extreme = 0.0
         self._tip_done_at = math.inf
@@ -327,9 +338,13 @@ class Gait:
                 and t - self.state.t > self.cfg.stale_after):
             self._abort(t, f"stale state ({t - self.state.t:.3f} s old)")
         p, v, a = self.traj.eval(t)
-        p[2] = self._c_z
-        v[2] = 0.0
-        a[2] = 0.0
+        h = None
+        if self._pivot is not None and self.cfg.c_height == "contact":
+            h = height_about_contact(self._pivot[0], self._pivot[1], p, v, a)
+        if h is None:
+            p[2], v[2], a[2] = self._c_z, 0.0, 0.0
+        else:
+            p[2], v[2], a[2] = h
         return CSample(t, p, v, a)
 
     def update(self, state: ObjectState) -> None:
@@ -346,6 +361,10 @@ class Gait:
         if not np.any(c):  # the source left C out: from the configuration
             c = points(self.obj, q)["C"]
         self._c_z = float(c[2])
+        g = np.asarray(state.G, float)
+        if not np.any(g):
+            g = points(self.obj, q)["G"]
+        self._pivot = (g.copy(), float(np.linalg.norm(c - g)))
         self.traj.fold(t)
         if self._phase in ("IDLE", "ABORT"):
             return

@@ -100,6 +100,7 @@ class SimService(ServiceBase):
         self._ur_events_seen: dict[str, int] = {}  # robot_id -> events already logged
         self.px4: dict[str, Any] = {}  # robot_id -> Px4Emulator (this process's threads)
         self.px4_load: Any = None
+        self.px4_accel: Any = None
         self.t_px4_mocap = 0.0
         self.t_px4_faults = 0.0
         self._slackened: dict[str, bool] = {}
@@ -178,7 +179,7 @@ class SimService(ServiceBase):
         object through ObjectLoad force hooks; connection strings to PX4_READY."""
         from services.layout import initial_robot_positions
         from sim.px4_emulator import MultirotorParams, Px4Emulator
-        from sim.px4_emulator.coupling import Attachment, ObjectLoad
+        from sim.px4_emulator.coupling import AccelerationFilter, Attachment, ObjectLoad
 
         svcs = {s.robot_id: s for s in self.dep.robots() if s.robot_type == "px4"}
         if not svcs:
@@ -194,6 +195,7 @@ class SimService(ServiceBase):
                 off = off + r.offset
             atts.append(Attachment(r.attachment, off, r.cable_length))
         self.px4_load = ObjectLoad(atts)
+        self.px4_accel = AccelerationFilter(len(atts))
         conns = {}
         for i, r in enumerate(tm.robots):
             be = dict(svcs[r.id].params.backend)
@@ -278,12 +280,11 @@ class SimService(ServiceBase):
         flying = [s["armed"] and not s["landed"] and s["mode"] != "AUTO.LAND" for s in snaps]
         load.update_hooks(c, vp, [f and s["mode"] == "OFFBOARD" for f, s in zip(
             flying, snaps, strict=True)], flying)
-        # C's acceleration is left to the world's differences of C along the vehicles' velocity:
-        # feeding the light vehicles' raw acceleration back into the load is an explicit
-        # added-mass loop that rings
+        # C's acceleration from the vehicles' (low-passed: coupling.AccelerationFilter)
+        acc = self.px4_accel.update([s["acceleration"] for s in snaps], 1.0 / self.tick_hz)
         for i, (r, s) in enumerate(zip(self.robot_ids, snaps, strict=True)):
             self.robot_pos[r] = (s["t"], load.attachment_point(i, s["position"]),
-                                 np.asarray(s["velocity"], float), np.zeros(3))
+                                 np.asarray(s["velocity"], float), acc[i])
         self._drive_world()
         tr = w.truth()
         F = np.asarray(force_at_c(w.obj, w.y[:5], w.y[5:], w.lam), float)

@@ -47,6 +47,34 @@ def signed_tensions(directions: np.ndarray, force: np.ndarray, g_hat: np.ndarray
     return x[: K.shape[1] - (1 if g_hat is not None else 0)]
 
 
+class AccelerationFilter:
+    """Low-passed accelerations of the vehicles, for the world's C reference.
+
+    The world's DAE needs C's acceleration with its position and velocity: without it C's
+    velocity steps at every world tick and the DAE's velocity projection (least-norm, not the
+    object's inertia) absorbs the steps, so a tilt of C turns the object about the vertical
+    instead of rocking it, and the swing-up stalls at ~1 deg. A vehicle's raw acceleration
+    closes an explicit loop (acceleration -> the object's reaction -> the vehicle's acceleration)
+    with the object's effective mass at C, several times a light vehicle's; low-passed with
+    `tau_s` (30 ms, about the load's own filter) the loop is damped."""
+
+    def __init__(self, n: int, tau_s: float = 0.03) -> None:
+        if not tau_s > 0:
+            raise ValueError(f"tau_s must be > 0, got {tau_s}")
+        self.tau_s = tau_s
+        self.value = [np.zeros(3) for _ in range(n)]
+
+    def update(self, accelerations: Sequence[np.ndarray], dt: float) -> list[np.ndarray]:
+        """Feed the vehicles' accelerations (world, m/s^2) of one tick of dt; a non-finite one
+        leaves its vehicle's filter as it was. Returns copies of the filtered values."""
+        k = min(1.0, dt / self.tau_s)
+        for i, a in enumerate(accelerations):
+            a = np.asarray(a, float)
+            if a.shape == (3,) and np.all(np.isfinite(a)):
+                self.value[i] = self.value[i] + k * (a - self.value[i])
+        return [v.copy() for v in self.value]
+
+
 @dataclass(frozen=True)
 class Attachment:
     """How vehicle i holds C: `cable` of `length` m, or `caging` (C = vehicle + offset);

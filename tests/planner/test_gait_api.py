@@ -60,6 +60,32 @@ def test_tip_forward_moves_c_along_the_lean_direction(c0):
     assert np.allclose(s1.velocity, 0.0)
 
 
+@pytest.mark.parametrize("mode", ["measured", "contact"])
+def test_tip_forward_height_of_c(c0, mode):
+    """"measured": the height last measured, at rest vertically; "contact": the height the
+    object will have, C on the sphere about G: at the end of the tip, L cos(20 deg)."""
+    g = Gait(LARGE, GaitConfig(nutation=20.0, c_height=mode), c0)
+    g.update(_state(0.0))
+    g.command("start", 0.0)
+    t_mid, t_end = 0.5 * g.cfg.tip_time, g.cfg.tip_time - 0.01
+    g.update(_state(t_mid))  # the object still upright: the height is planned, not measured
+    mid = g.sample(t_mid)
+    g.update(_state(t_end))
+    end = g.sample(g.cfg.tip_time)
+    L = LARGE.apex_height
+    if mode == "measured":
+        assert end.position[2] == pytest.approx(c0[2], abs=1e-12)
+        assert mid.velocity[2] == 0.0 and mid.acceleration[2] == 0.0
+    else:
+        assert end.position[2] == pytest.approx(L * math.cos(math.radians(20.0)), abs=1e-9)
+        # C's velocity is normal to GC (the body point at G is at rest)
+        gc = mid.position - _state(0.0).G
+        assert float(mid.velocity @ gc) == pytest.approx(0.0, abs=1e-9)
+        assert mid.velocity[2] < 0.0
+    with pytest.raises(ValueError, match="c_height"):
+        GaitConfig(c_height="free").validate()
+
+
 def test_abort_on_nutation_out_of_bounds_holds_c(c0):
     g = Gait(LARGE, GaitConfig(), c0)
     g.update(_state(0.0))

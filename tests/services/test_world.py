@@ -83,3 +83,49 @@ def test_fall_is_detected_and_freezes():
     y = w.y.copy()
     w.advance(w.t + 1.0)
     assert np.array_equal(w.y, y)
+
+
+def _kick_response(with_acceleration: bool) -> tuple[float, float]:
+    """|phi| max within 1.2 s of a 8 cm sideways min-jerk move of C in 0.3 s, sampled at
+    200 Hz as the sim service does (the robots' states), and the same with the exact C
+    trajectory at every DAE step (1 kHz)."""
+    from dynamics import dae
+    from dynamics.kinematics import consistent_velocity
+    from planner.trajectory import Move
+
+    nut = math.radians(55.0)
+    c0 = np.array([0.0, 0.0, OBJ.height_for_nutation(nut)])
+    q0 = configuration(OBJ, c0, nut)
+    c = points(OBJ, q0)["C"]
+    move = Move(0.05, 0.3, np.array([0.08, 0.0, 0.0]))
+    w = World(OBJ, q0, lambda ps: ps[0])
+    phis = []
+    for k in range(240):
+        t = 0.005 * k
+        p, v, a = (x[0] for x in move.eval_many(np.array([t])))
+        w.set_robots(t, [c + p], [v], [a] if with_acceleration else None)
+        w.advance(t + 0.005, max_steps=10, exact=True)
+        phis.append(abs(w.y[4]))
+    y = np.concatenate([q0, consistent_velocity(OBJ, q0, 0.0)])
+    n = 1200
+    ts = 1e-3 * (np.arange(n)[:, None] + np.array([0.0, 0.5, 1.0])[None, :])
+    p, v, a = move.eval_many(ts.ravel())
+    refs = np.empty((n, 3, 6))
+    refs[..., 0:2] = (c[:2] + p[:, :2]).reshape(n, 3, 2)
+    refs[..., 2:4] = v[:, :2].reshape(n, 3, 2)
+    refs[..., 4:6] = a[:, :2].reshape(n, 3, 2)
+    traj = np.empty((n, 10))
+    dae.rk4_run(y, np.array(OBJ.params), refs, np.zeros(3), 0.0, 1e-3, traj, np.empty((0, 4)))
+    return max(phis), float(np.abs(traj[:, 4]).max())
+
+
+def test_a_tilt_of_c_rocks_the_object_as_the_exact_trajectory_does():
+    """With the robots' acceleration C's reference is smooth and a sideways tilt of C rocks the
+    object as the exact trajectory does; with velocity alone C's velocity steps at every
+    robot state and the DAE's velocity projection absorbs the steps: the tilt then mostly
+    turns the object about the vertical (the PX4 swing-up stalled at ~1 deg for this)."""
+    world, exact = _kick_response(with_acceleration=True)
+    assert exact > math.radians(1.0)
+    assert world == pytest.approx(exact, rel=0.05)
+    stepped, _ = _kick_response(with_acceleration=False)
+    assert stepped < 0.5 * exact
