@@ -28,11 +28,12 @@ $(TOOLS): | $(STAMP)
 	fi
 	@touch $@
 
-# single-arm-caging on the emulator-free sim robot (it walks every time); the same setting on a
-# UR10 through ur_rtde against the UR controller emulator is `rockwalk sitl` (robot type auto),
-# which still ends in a protective stop in about 1 run of 5 (docs/ur.md)
+# the flagship: dual-quad-cable, two PX4 quadrotors flown through MAVSDK against the PX4
+# emulator (take off, pre-tension, tip, swing up, walk 90 s, stop, raise, slacken, land;
+# ~150 s wall). The arm settings: `rockwalk sitl` (UR10 through ur_rtde) or
+# `rockwalk sitl --robot-type sim` (the emulator-free robot)
 sitl: $(STAMP)
-	$(BIN)/rockwalk sitl --setting single-arm-caging --robot-type sim --duration 75 --out runs/sitl
+	$(BIN)/rockwalk sitl --setting dual-quad-cable --duration 90 --out runs/sitl
 
 # Two runs: everything but the real-time SITL on two workers, then the SITL walk alone (it runs
 # the services in real time and must not share the cores with other tests).

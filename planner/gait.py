@@ -504,6 +504,11 @@ class Gait:
             # the pumping direction is parametric and does not reverse cleanly)
             u = -min(self.cfg.u_stop, 0.8 * max(E, 0.0) / max(abs(self._gy_at(ev.extreme)),
                                                             1e-9))
+            stop = [s.energy for s in self.steps if s.phase == "STOP"]
+            if len(stop) >= 4 and E >= 0.9 * stop[-4]:
+                # the tilts no longer take energy out (a robot lagging its target turns them
+                # into pumping): hold C still and let the rolling loss damp the rest
+                u = 0.0
         else:
             self.energy.u_max = self.cfg.u_max_swingup if phase == "SWING_UP" else self.cfg.u_max
             u = self.energy.tilt(E)
