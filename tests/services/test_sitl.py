@@ -32,7 +32,9 @@ def _check_log(out) -> None:
 
 @pytest.mark.sitl
 def test_short_sitl_walk_end_to_end(tmp_path):
-    rep = run_sitl("single-arm-caging", "sim", 20.0, tmp_path)
+    # 30 s of walking: the first WALK steps may drift back while the heading is acquired
+    # (one 20 s CI run ended 4 cm behind its start; 79 steps in 75 s walk 1.05 m)
+    rep = run_sitl("single-arm-caging", "sim", 30.0, tmp_path)
     assert set(KEYS) <= set(rep)
     assert rep["steps"] >= 5, rep["phases"]
     assert not rep["fell"] and rep["abort_reasons"] == []
