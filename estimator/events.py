@@ -38,6 +38,16 @@ class StepEvent:
                 "side": self.side, "extreme": self.extreme, "step": self.index}
 
 
+def _schmitt(sign: int, x: float, band: float) -> tuple[int, bool]:
+    """A Schmitt trigger on x of half-width band: the new sign (0 until |x| first exceeds the
+    band) and whether it flipped (x beyond the band on the other side)."""
+    if sign == 0:
+        return (1 if x > 0 else -1) if abs(x) > band else 0, False
+    if sign * x < -band:
+        return -sign, True
+    return sign, False
+
+
 class StepDetector:
     """Feeds on (t, phi, phi_dot) samples; returns the events they complete."""
 
@@ -67,11 +77,8 @@ class StepDetector:
         if abs(phi) > abs(self._peak):
             self._peak = phi
         # spin rate with hysteresis
-        if self._rate_sign == 0:
-            if abs(phi_dot) > self.rate_band:
-                self._rate_sign = 1 if phi_dot > 0 else -1
-        elif self._rate_sign * phi_dot < -self.rate_band:
-            self._rate_sign = -self._rate_sign
+        self._rate_sign, turned = _schmitt(self._rate_sign, phi_dot, self.rate_band)
+        if turned:
             # the rate turned: an extreme of sign -new_rate_sign just passed
             side = -self._rate_sign
             if (abs(self._peak) >= self.min_extreme and self._peak * side > 0
@@ -81,11 +88,8 @@ class StepDetector:
                 self._last_kind = "end"
                 self._last_t = t
         # spin with hysteresis
-        if self._spin_sign == 0:
-            if abs(phi) > self.spin_band:
-                self._spin_sign = 1 if phi > 0 else -1
-        elif self._spin_sign * phi < -self.spin_band:
-            self._spin_sign = -self._spin_sign
+        self._spin_sign, crossed = _schmitt(self._spin_sign, phi, self.spin_band)
+        if crossed:
             if self._last_kind == "end" and t - self._last_t >= self.refractory:
                 out.append(StepEvent(t, "middle", phi, phi_dot, self._spin_sign, 0.0,
                                      self.steps))
