@@ -46,6 +46,7 @@ from firmware_bridge.robot import (
     SetpointRejected,
     register,
 )
+from firmware_bridge.robots.acceleration import VelocityDifferentiator
 
 # Parameters the backend sets and verifies by default (PX4 names and types).
 DEFAULT_PX4_PARAMS: dict[str, int | float] = {
@@ -115,7 +116,7 @@ class Px4Robot(Robot):
         self._finisher: asyncio.Task[None] | None = None
         self._connected = False
         self._acc = np.zeros(3)
-        self._acc_prev: tuple[float, np.ndarray] | None = None
+        self._accel = VelocityDifferentiator(tau_s=0.1)
         self._tel: dict[str, Any] = {}
         self._tel_t: dict[str, float] = {}
         self._statustexts: deque[str] = deque(maxlen=20)
@@ -259,13 +260,7 @@ class Px4Robot(Robot):
     def _update_acceleration(self, t: float, pv: Any) -> None:
         """Acceleration from successive velocities, low-passed (tau 0.1 s)."""
         v = ned_to_world([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
-        if self._acc_prev is not None:
-            dt = t - self._acc_prev[0]
-            if 1e-3 < dt < 0.5:
-                a = (v - self._acc_prev[1]) / dt
-                k = min(1.0, dt / 0.1)
-                self._acc = self._acc + k * (a - self._acc)
-        self._acc_prev = (t, v)
+        self._acc = self._accel.update(t, v)
 
     async def _wait(self, cond: Any, timeout: float, what: str) -> None:
         t_end = time.monotonic() + timeout

@@ -69,6 +69,7 @@ from firmware_bridge.robot import (
     SetpointRejected,
     register,
 )
+from firmware_bridge.robots.acceleration import VelocityDifferentiator
 
 log = logging.getLogger("rockwalk.robot.ur")
 
@@ -206,6 +207,8 @@ class URRobot(Robot):
         self._q_sp: np.ndarray | None = None  # joints of the last accepted setpoint
         self._qd_sp = np.zeros(6)  # and the joint rates / accelerations its feed-forward needs
         self._qdd_sp = np.zeros(6)
+        # the TCP acceleration the state reports (RTDE has none): from the TCP speeds, 30 ms
+        self._accel = VelocityDifferentiator(tau_s=0.03)
         self._check_rates = (np.zeros(6), np.zeros(6))  # (qd, qdd) of the last checked one
         self._q_cmd: np.ndarray | None = None  # last joints streamed
         self._qd_cmd = np.zeros(6)  # and their rate
@@ -465,16 +468,20 @@ class URRobot(Robot):
             bits = int(r.getSafetyStatusBits())
             ts = float(r.getTimestamp())
             status = int(r.getRobotStatus())
+            velocity = base_to_world_vector(self.base, speed[:3])
+            # on the controller's clock: the same RTDE sample read twice adds nothing
+            acceleration = self._accel.update(ts, velocity)
         ok = self.mode in ("ready", "servo", "hold") and self._link_ok
         return RobotState(
             t=now,
             position=base_to_world(self.base, pose[:3]),
-            velocity=base_to_world_vector(self.base, speed[:3]),
+            velocity=velocity,
             mode=self.mode,
             ok=ok,
             extras={
                 "type": "ur",
                 "model": self.model.name,
+                "acceleration": acceleration.tolist(),
                 "tcp_pose_base": pose.tolist(),
                 "tcp_speed_base": speed.tolist(),
                 "tcp_wrench_base": wrench.tolist(),

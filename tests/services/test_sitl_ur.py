@@ -111,18 +111,36 @@ def test_sitl_drives_a_ur10_through_ur_rtde_and_reports_it(tmp_path: Path) -> No
     assert not rep["fell"]
 
 
+def _closed_loop_forward_per_step(config: Path, steps: int = 100) -> float:
+    """Forward per WALK step of the same gait in sim/closedloop.py (the DAE with C exactly
+    where a robot with 10 ms latency and a 20 ms lag puts it)."""
+    from services.layout import q_start
+    from sim.closedloop import ClosedLoopSim, SimConfig
+
+    dep = load_deployment(config)
+    q0 = q_start(dep)
+    sim = ClosedLoopSim(dep.load_object(), dep.gait_config(),
+                        SimConfig(setting=dep.deployment.setting, latency_ms=10.0, lag=0.02),
+                        c0=np.array([q0[0], q0[1], 0.0]), psi0=float(q0[2]))
+    return float(sim.run(steps).summary["forward_per_step_m"])
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_sitl_walks_30_steps_with_a_ur10_and_stops_at_the_workspace_edge(tmp_path: Path) -> None:
-    """90 s through ur_rtde: >= 30 walking steps at the amplitude set, forward, tracked within
-    a centimetre; the planner sees the workspace edge coming and stops and raises the object
-    before the run's end (the CLI's final stop finds the gait IDLE), with no abort."""
+    """240 s through ur_rtde: >= 30 walking steps at the amplitude set, as far per step as the
+    closed-loop simulation of the same gait walks, tracked within a centimetre; the planner
+    sees the workspace edge coming and stops and raises the object before the run's end (the
+    CLI's final stop finds the gait IDLE), with no abort. (Until the robots' states carried
+    C's acceleration the SITL world slid the object and this walk made 1.2-1.4 cm per step,
+    reaching the edge within 90 s; the DAE and the SITL now agree on ~3.5 mm, docs/ur.md.)"""
     pytest.importorskip("rtde_control")
     from cli.commands.sitl import run_sitl
 
-    rep = run_sitl("single-arm-caging", "ur", 90.0, tmp_path)
+    rep = run_sitl("single-arm-caging", "ur", 240.0, tmp_path)
     assert rep["steps"] >= 30 and not rep["fell"]
-    assert rep["forward_per_step_m"] > 0.005
+    ref = _closed_loop_forward_per_step(CONFIG)
+    assert 0.7 < rep["forward_per_step_m"] / ref < 1.4, (rep["forward_per_step_m"], ref)
     assert abs(rep["amplitude_deg_mean"] - 25.0) < 3.0
     assert rep["robots"]["arm0"]["tracking_error_m_rms"] < 0.015
     assert rep["robots"]["arm0"]["rejected"] == 0
