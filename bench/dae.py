@@ -63,12 +63,12 @@ def single(seconds: float) -> tuple[float, float]:
     p = np.array(obj.params)
     n = int(round(seconds / DT))
     refs = integrate.refs_for(obj, y0, None, 0.0, DT, n)
-    empty_t, empty_l = np.empty((0, 10)), np.empty((0, 4))
+    empty_t, empty_l, empty_s = np.empty((0, 10)), np.empty((0, 4)), np.empty(0)
     fext = np.zeros(3)
-    dae.rk4_run(y0.copy(), p, refs[:10], fext, 0.0, DT, empty_t, empty_l)   # warm up
+    dae.rk4_run(y0.copy(), p, refs[:10], fext, 0.0, DT, empty_t, empty_l, empty_s)   # warm up
 
     def kernel() -> None:
-        dae.rk4_run(y0.copy(), p, refs, fext, 0.0, DT, empty_t, empty_l)
+        dae.rk4_run(y0.copy(), p, refs, fext, 0.0, DT, empty_t, empty_l, empty_s)
 
     def driver() -> None:
         integrate.run_fixed(obj, y0, DT, n)

@@ -104,13 +104,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         from sim.closedloop import calibrate_c_spin
 
         c_spin = calibrate_c_spin(obj, float(gcfg.nutation), float(gcfg.amplitude), sim_p.loss)
-    world: World | None = None
-
-    def c_of(positions):
-        hint = world.truth()["C"] if world is not None else c0
-        return load.c_of(positions, hint)
-
-    world = World(obj, q_start(dep), c_of, dt=1.0 / sim_p.rate_hz, c_spin=c_spin, t0=0.0,
+    world = World(obj, q_start(dep), load.c_of, dt=1.0 / sim_p.rate_hz, c_spin=c_spin, t0=0.0,
                   fall_nutation=math.radians(sim_p.fall_nutation_deg))
 
     # the vehicles, flying their slack formation points in offboard
@@ -281,7 +275,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         "phases": list(gait.phases), "flight_phase": flight.phase,
         "abort_reason": next((e.get("reason") for e in gait.events if e.get("kind") == "abort"),
                              None),
-        "t_end": t, "realtime_factor": t / wall,
+        "t_end": t, "realtime_factor": t / wall, **world.invariants(),
         "robots": {rid: {"thrust_pct_mean": float(np.mean(thr[i])),
                          "thrust_pct_max": float(np.max(thr[i])),
                          "tracking_error_m_rms": math.sqrt(err2[i] / nerr[i]) if nerr[i]

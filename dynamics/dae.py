@@ -149,21 +149,13 @@ def _solve(tr, at, x0, x1, v0, v1, v2, v3, v4, p, ref, fext, c_spin, alpha):
     return qdd, (l0, l1, r0 - l0, r1 - l1)
 
 
+ROLL_TOL = 1e-9  # m: C off its reference by more than this is brought back by rolling
+
+
 @_inline
-def _project_t(y, at, ref):
-    """y (10-tuple) put back on the constraints exactly: x_D, y_D so that C is at the reference
-    (they enter C with unit coefficients), and the least-norm correction dq of q_dot onto the
-    velocity rows, in closed form: with the rows (G, C - G) = ([I, A_G], [0, Da]), the angle part
-    is dw = Da^T (Da Da^T)^-1 e_D + t n (n spans Da's null space) and du = e_G - A_G dw, and t
-    minimises |du|^2 + |dw|^2."""
-    # one refinement so that C as `c_position` evaluates it, x_D + (C - D), lands on the
-    # reference bit for bit where the floating-point grid allows (a run restarted from y with C
-    # held where it is then holds the same reference)
-    x0 = ref[0] - at[20]
-    x0 += ref[0] - (x0 + at[20])
-    x1 = ref[1] - at[21]
-    x1 += ref[1] - (x1 + at[21])
-    v0, v1, v2, v3, v4 = y[5], y[6], y[7], y[8], y[9]
+def _null_dir(at):
+    """The null direction N of A (the one motion with C and G at rest) as (u0, u1, w2, w3, w4),
+    and Da = A_C - A_G on the angles (2x3, row-major)."""
     g02, g03, g04, g12, g13, g14 = at[8], at[9], at[10], at[11], at[12], at[13]
     d00 = at[14] - g02
     d01 = at[15] - g03
@@ -171,34 +163,91 @@ def _project_t(y, at, ref):
     d10 = at[17] - g12
     d11 = at[18] - g13
     d12 = at[19] - g14
-    # residuals of the rows G and C - G
-    eg0 = v0 + g02 * v2 + g03 * v3 + g04 * v4
-    eg1 = v1 + g12 * v2 + g13 * v3 + g14 * v4
-    ed0 = d00 * v2 + d01 * v3 + d02 * v4 - ref[2]
-    ed1 = d10 * v2 + d11 * v3 + d12 * v4 - ref[3]
+    n2 = d01 * d12 - d02 * d11
+    n3 = d02 * d10 - d00 * d12
+    n4 = d00 * d11 - d01 * d10
+    n0 = -(g02 * n2 + g03 * n3 + g04 * n4)
+    n1 = -(g12 * n2 + g13 * n3 + g14 * n4)
+    return (n0, n1, n2, n3, n4), (d00, d01, d02, d10, d11, d12)
+
+
+@_inline
+def _mass_weighted(at, e_g0, e_g1, e_d0, e_d1):
+    """The correction dq of least kinetic energy, dq^T M dq = m |J_CM dq|^2 (Gauss), with
+    A_G dq = e_g (rows of G) and Da dq_angles = e_d (rows of C less those of G): a particular
+    solution plus the part along the null direction N that minimises |J_CM dq|."""
+    g02, g03, g04, g12, g13, g14 = at[8], at[9], at[10], at[11], at[12], at[13]
+    N, d = _null_dir(at)
+    d00, d01, d02, d10, d11, d12 = d
     k00 = d00 * d00 + d01 * d01 + d02 * d02
     k01 = d00 * d10 + d01 * d11 + d02 * d12
     k11 = d10 * d10 + d11 * d11 + d12 * d12
     idet = 1.0 / (k00 * k11 - k01 * k01)
-    c0 = (k11 * ed0 - k01 * ed1) * idet
-    c1 = (k00 * ed1 - k01 * ed0) * idet
+    c0 = (k11 * e_d0 - k01 * e_d1) * idet
+    c1 = (k00 * e_d1 - k01 * e_d0) * idet
     w2 = d00 * c0 + d10 * c1
     w3 = d01 * c0 + d11 * c1
     w4 = d02 * c0 + d12 * c1
-    n2 = d01 * d12 - d02 * d11
-    n3 = d02 * d10 - d00 * d12
-    n4 = d00 * d11 - d01 * d10
-    m0 = g02 * n2 + g03 * n3 + g04 * n4
-    m1 = g12 * n2 + g13 * n3 + g14 * n4
-    gp0 = eg0 - (g02 * w2 + g03 * w3 + g04 * w4)
-    gp1 = eg1 - (g12 * w2 + g13 * w3 + g14 * w4)
-    t = (m0 * gp0 + m1 * gp1) / (m0 * m0 + m1 * m1 + n2 * n2 + n3 * n3 + n4 * n4)
-    return (x0, x1, y[2], y[3], y[4],
-            v0 - (gp0 - t * m0),
-            v1 - (gp1 - t * m1),
-            v2 - (w2 + t * n2),
-            v3 - (w3 + t * n3),
-            v4 - (w4 + t * n4))
+    u0 = e_g0 - (g02 * w2 + g03 * w3 + g04 * w4)
+    u1 = e_g1 - (g12 * w2 + g13 * w3 + g14 * w4)
+    j02, j03, j04, j12, j13, j14, j23, j24 = at[0], at[1], at[2], at[3], at[4], at[5], at[6], \
+        at[7]
+    jp0 = u0 + j02 * w2 + j03 * w3 + j04 * w4
+    jp1 = u1 + j12 * w2 + j13 * w3 + j14 * w4
+    jp2 = j23 * w3 + j24 * w4
+    jn0 = N[0] + j02 * N[2] + j03 * N[3] + j04 * N[4]
+    jn1 = N[1] + j12 * N[2] + j13 * N[3] + j14 * N[4]
+    jn2 = j23 * N[3] + j24 * N[4]
+    t = -(jn0 * jp0 + jn1 * jp1 + jn2 * jp2) / (jn0 * jn0 + jn1 * jn1 + jn2 * jn2)
+    return (u0 + t * N[0], u1 + t * N[1], w2 + t * N[2], w3 + t * N[3], w4 + t * N[4])
+
+
+@_inline
+def _project_t(y, tr, at, p, ref):
+    """y (10-tuple, geometry tr, at) put back on the constraints: C's horizontal position on
+    the reference and q_dot on the velocity rows. Returns (y, tr, at, res_c, res_v, slide).
+
+    Position: C off its reference (an input that jumped, a projection of a robot's state) is
+    brought back by *rolling*, the configuration change of least kinetic metric that keeps
+    the rim point at G in place (A_G dq = 0, up to two Newton steps, the angles move), so the
+    object never slides to meet its input; the last round-off is put on x_D, y_D so that C as
+    `c_position` evaluates it lands on the reference bit for bit where the floating-point grid
+    allows (that residual translation is `slide`, m). Velocity: the correction of least kinetic
+    energy onto A q_dot = (0, 0, v_C) (Gauss's principle: what an impulse at G and C does).
+    res_c, res_v: the constraint residuals found before the corrections (m, m/s)."""
+    x0, x1, q2, q3, q4 = y[0], y[1], y[2], y[3], y[4]
+    e0 = ref[0] - (x0 + at[20])
+    e1 = ref[1] - (x1 + at[21])
+    res_c = math.sqrt(e0 * e0 + e1 * e1)
+    for _ in range(2):
+        if e0 * e0 + e1 * e1 <= ROLL_TOL * ROLL_TOL:
+            break
+        dq = _mass_weighted(at, 0.0, 0.0, e0, e1)
+        x0 += dq[0]
+        x1 += dq[1]
+        q2 += dq[2]
+        q3 += dq[3]
+        q4 += dq[4]
+        tr, at = _geometry(q2, q3, q4, p)
+        e0 = ref[0] - (x0 + at[20])
+        e1 = ref[1] - (x1 + at[21])
+    # the last round-off on x_D, y_D, refined once so that x_D + (C - D) is the reference bit
+    # for bit (a run restarted from y with C held where it is then holds the same reference)
+    z0 = ref[0] - at[20]
+    z0 += ref[0] - (z0 + at[20])
+    z1 = ref[1] - at[21]
+    z1 += ref[1] - (z1 + at[21])
+    slide = math.sqrt((z0 - x0) ** 2 + (z1 - x1) ** 2)
+    v0, v1, v2, v3, v4 = y[5], y[6], y[7], y[8], y[9]
+    g02, g03, g04, g12, g13, g14 = at[8], at[9], at[10], at[11], at[12], at[13]
+    eg0 = -(v0 + g02 * v2 + g03 * v3 + g04 * v4)
+    eg1 = -(v1 + g12 * v2 + g13 * v3 + g14 * v4)
+    ed0 = ref[2] - ((at[14] - g02) * v2 + (at[15] - g03) * v3 + (at[16] - g04) * v4)
+    ed1 = ref[3] - ((at[17] - g12) * v2 + (at[18] - g13) * v3 + (at[19] - g14) * v4)
+    res_v = math.sqrt(eg0 * eg0 + eg1 * eg1 + ed0 * ed0 + ed1 * ed1)
+    dv = _mass_weighted(at, eg0, eg1, ed0, ed1)
+    return ((z0, z1, q2, q3, q4, v0 + dv[0], v1 + dv[1], v2 + dv[2], v3 + dv[3], v4 + dv[4]),
+            tr, at, res_c, res_v, slide)
 
 
 @_inline
@@ -219,7 +268,8 @@ def _axpy(y, k, h):
 @_jit
 def _step(y, tr, at, p, r0, rh, r1, fext, c_spin, dt):
     """One RK4 step with projection from the 10-tuple y (geometry tr, at): the new state, the
-    multipliers at the start and the geometry of the new state."""
+    multipliers at the start, the geometry of the new state and the projection's residuals
+    and slide (`_project_t`)."""
     k1, lam = _deriv(y, tr, at, p, r0, fext, c_spin, 0.0)
     yt = _axpy(y, k1, 0.5 * dt)
     tr, at = _geometry(yt[2], yt[3], yt[4], p)
@@ -242,7 +292,8 @@ def _step(y, tr, at, p, r0, rh, r1, fext, c_spin, dt):
           y[8] + h * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]),
           y[9] + h * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9]))
     tr, at = _geometry(yn[2], yn[3], yn[4], p)
-    return _project_t(yn, at, r1), lam, tr, at
+    yp, tr, at, res_c, res_v, slide = _project_t(yn, tr, at, p, r1)
+    return yp, lam, tr, at, res_c, res_v, slide
 
 
 @_inline
@@ -316,28 +367,54 @@ def accelerations(y, p, ref, fext, c_spin, alpha):
 
 @_jit
 def project(y, p, ref):
-    """Put y (10-array) back on the constraints exactly, in place: C's horizontal position and
-    the velocity rows (least-norm correction of q_dot)."""
-    tr, at = _geometry(y[2], y[3], y[4], _t6(p))
-    _store(y, _project_t(_load(y), at, _t6(ref)))
+    """Put y (10-array) back on the constraints, in place (`_project_t`: C onto the reference
+    by rolling, q_dot by the correction of least kinetic energy)."""
+    pt = _t6(p)
+    tr, at = _geometry(y[2], y[3], y[4], pt)
+    yp, _, _, _, _, _ = _project_t(_load(y), tr, at, pt, _t6(ref))
+    _store(y, yp)
+
+
+# what `rk4_run` accumulates into `stats` (pass an array of length 0 to skip)
+STAT_PATH, STAT_ARC, STAT_RES_C, STAT_RES_V, STAT_SLIDE = range(5)
+N_STATS = 5
 
 
 @_jit
-def rk4_run(y, p, refs, fext, c_spin, dt, traj, lam_out):
+def rk4_run(y, p, refs, fext, c_spin, dt, traj, lam_out, stats):
     """Fixed-step RK4 with projection, in place on y, over len(refs) steps.
 
     refs[k] holds the C reference at t_k, t_k + dt/2 and t_k + dt (shape (n, 3, 6)); traj[k]
     receives y after step k and lam_out[k] the multipliers at its start (pass arrays of length 0
-    to skip recording)."""
+    to skip recording). stats (length N_STATS, or 0 to skip) accumulates the rolling invariants:
+    the length of the contact point's path on the floor (STAT_PATH) and of the arc its rim
+    rolled through, R |d phi| (STAT_ARC): equal while the object rolls without slipping; the
+    largest constraint residuals the projection found (STAT_RES_C in m, STAT_RES_V in m/s) and
+    the translation it put on x_D, y_D (STAT_SLIDE, m)."""
     rec = traj.shape[0] > 0
     reclam = lam_out.shape[0] > 0
+    st = stats.shape[0] >= N_STATS
     yt = _load(y)
     pt = _t6(p)
     ft = _t3(fext)
+    R = pt[1]
     tr, at = _geometry(yt[2], yt[3], yt[4], pt)
+    gx = yt[0] - R * tr[0] * tr[3]
+    gy = yt[1] + R * tr[1] * tr[3]
+    path, arc, res_c, res_v, slide = 0.0, 0.0, 0.0, 0.0, 0.0
     for k in range(refs.shape[0]):
-        yt, lam, tr, at = _step(yt, tr, at, pt, _ref(refs, k, 0), _ref(refs, k, 1),
-                                _ref(refs, k, 2), ft, c_spin, dt)
+        phi = yt[4]
+        yt, lam, tr, at, rc, rv, sl = _step(yt, tr, at, pt, _ref(refs, k, 0),
+                                            _ref(refs, k, 1), _ref(refs, k, 2), ft, c_spin, dt)
+        if st:
+            hx = yt[0] - R * tr[0] * tr[3]
+            hy = yt[1] + R * tr[1] * tr[3]
+            path += math.sqrt((hx - gx) ** 2 + (hy - gy) ** 2)
+            arc += R * abs(yt[4] - phi)
+            gx, gy = hx, hy
+            res_c = max(res_c, rc)
+            res_v = max(res_v, rv)
+            slide += sl
         if reclam:
             for i in range(4):
                 lam_out[k, i] = lam[i]
@@ -345,6 +422,12 @@ def rk4_run(y, p, refs, fext, c_spin, dt, traj, lam_out):
             for i in range(10):
                 traj[k, i] = yt[i]
     _store(y, yt)
+    if st:
+        stats[STAT_PATH] += path
+        stats[STAT_ARC] += arc
+        stats[STAT_RES_C] = max(stats[STAT_RES_C], res_c)
+        stats[STAT_RES_V] = max(stats[STAT_RES_V], res_v)
+        stats[STAT_SLIDE] += slide
 
 
 @_jit
@@ -357,7 +440,7 @@ def _run_held(y, p, r, fext, c_spin, dt, n_steps):
     ft = _t3(fext)
     tr, at = _geometry(yt[2], yt[3], yt[4], pt)
     for _ in range(n_steps):
-        yt, lam, tr, at = _step(yt, tr, at, pt, rt, rt, rt, ft, c_spin, dt)
+        yt, lam, tr, at, _, _, _ = _step(yt, tr, at, pt, rt, rt, rt, ft, c_spin, dt)
     _store(y, yt)
 
 

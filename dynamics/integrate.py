@@ -188,7 +188,7 @@ def run_fixed(obj: ObjectModel, y0: np.ndarray, dt: float, n_steps: int, c_ref: 
             refs = refs_for(obj, y, c_ref, t0 + done * dt, dt, n)
         tr = traj[done:done + n] if record else traj
         lo = lam[done:done + n] if record else lam
-        dae.rk4_run(y, p, refs, fx, float(c_spin), float(dt), tr, lo)
+        dae.rk4_run(y, p, refs, fx, float(c_spin), float(dt), tr, lo, np.empty(0))
         done += n
         if progress is not None:
             progress(done, n_steps)

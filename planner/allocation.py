@@ -387,14 +387,16 @@ def allocate(team: Team, c, force: np.ndarray, heading: float,
 
 
 def c_from_robots(team: Team, positions: list[np.ndarray], c_hint: np.ndarray | None = None,
-                  taut: bool = False) -> tuple[np.ndarray, list[bool]]:
+                  taut: bool = False, contact: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, list[bool]]:
     """Where C is, from the robots' measured positions, and which cables are taut.
 
     Caging: C = position + offset (always engaged). Cables: C is the point within every cable's
     reach nearest to `c_hint` (where the object puts C, e.g. the simulated or estimated C);
     without a hint, the formation's nominal C for the last allocated heading. A cable is slack
     when C is closer to its robot than its length. taut=True: the cables are rigid rods
-    (cables.locate_c_taut), the model of the closed-loop simulation."""
+    (cables.locate_c_taut), the model of the closed-loop simulation; with the object's contact
+    point `contact` (G) C is where the rods meet the sphere about G through the hint."""
     P = np.asarray(positions, float).reshape(-1, 3)
     if P.shape[0] != len(team.robots):
         raise CableError(f"{P.shape[0]} robot positions for a team of {len(team.robots)}")
@@ -413,7 +415,7 @@ def c_from_robots(team: Team, positions: list[np.ndarray], c_hint: np.ndarray | 
             U = team.directions(team.heading)
         c_hint = (P - L[:, None] * U).mean(axis=0)
     if taut:
-        return cables.locate_c_taut(P, L, np.asarray(c_hint, float))
+        return cables.locate_c_taut(P, L, np.asarray(c_hint, float), contact=contact)
     return cables.locate_c(P, L, np.asarray(c_hint, float))
 
 

@@ -350,12 +350,18 @@ def _sphere_triple(p: list[np.ndarray], r: list[float]) -> list[np.ndarray]:
     return [base + z * ez, base - z * ez]
 
 
-def locate_c_taut(anchors: np.ndarray, lengths: np.ndarray, hint: np.ndarray
-                  ) -> tuple[np.ndarray, list[bool]]:
+def locate_c_taut(anchors: np.ndarray, lengths: np.ndarray, hint: np.ndarray,
+                  contact: np.ndarray | None = None) -> tuple[np.ndarray, list[bool]]:
     """C with every cable taut (rigid rods: the object's weight keeps them so, as the
     closed-loop simulation assumes): the point nearest to `hint` at distance l_k from every
     anchor p_k (one cable: its sphere; two: the circle of the V; three: the tetrahedron's
-    apex). More than three cables, or no such point: locate_c's slack-capable answer."""
+    apex). More than three cables, or no such point: locate_c's slack-capable answer.
+
+    contact: the contact point G of a rolling object whose C is `hint`. The rim point at G is
+    at rest while it rolls, so C moves on the sphere about G through the hint; with one or two
+    cables C is then the point on the rods *and* that sphere (a world that prescribes C's
+    horizontal position while the object sets its height keeps the object's C on the rods),
+    the one nearest to the hint; where they do not meet, the nearest point on the rods."""
     P = np.asarray(anchors, float).reshape(-1, 3)
     L = np.asarray(lengths, float).reshape(-1)
     h = np.asarray(hint, float).reshape(3)
@@ -364,12 +370,20 @@ def locate_c_taut(anchors: np.ndarray, lengths: np.ndarray, hint: np.ndarray
           and bool(np.all(L > 0)))
     if ok:
         cands: list[np.ndarray] = []
-        if n == 1:
+        if contact is not None and n in (1, 2) and bool(np.all(np.isfinite(contact))):
+            g = np.asarray(contact, float).reshape(3)
+            rho = float(np.linalg.norm(h - g))
+            if n == 1:
+                c = _nearest_on_circle(h, P[0], float(L[0]), g, rho)
+                cands = [] if c is None else [c]
+            else:
+                cands = _sphere_triple([P[0], P[1], g], [float(L[0]), float(L[1]), rho])
+        if not cands and n == 1:
             cands = [_nearest_on_sphere(h, P[0], float(L[0]))]
-        elif n == 2:
+        elif not cands and n == 2:
             c = _nearest_on_circle(h, P[0], float(L[0]), P[1], float(L[1]))
             cands = [] if c is None else [c]
-        elif n == 3:
+        elif not cands and n == 3:
             cands = _sphere_triple([P[0], P[1], P[2]], [float(x) for x in L])
         if cands:
             return min(cands, key=lambda c: float(np.linalg.norm(c - h))), [True] * n

@@ -45,7 +45,8 @@ def energy_change(obj: ObjectModel, nutation_deg: float, amplitude_deg: float, u
         refs[:, j, 2:4] = v[:, :2]
         refs[:, j, 4:6] = a[:, :2]
     traj = np.empty((n, 10))
-    dae.rk4_run(y, np.array(obj.params), refs, np.zeros(3), c_spin, dt, traj, np.empty((0, 4)))
+    dae.rk4_run(y, np.array(obj.params), refs, np.zeros(3), c_spin, dt, traj, np.empty((0, 4)),
+                np.empty(0))
     pd = traj[:, 9]
     k0 = int(0.05 / dt)
     # first turn of the spin rate after it has become positive

@@ -52,11 +52,19 @@ class ObjectStateMsg(Msg):
 
 class SimTruthMsg(ObjectStateMsg):
     """Ground truth of the SITL world (sim-only key): the object state plus the horizontal
-    multipliers lam = (f_G^x, f_G^y, f_C^x, f_C^y) and whether the object fell."""
+    multipliers lam = (f_G^x, f_G^y, f_C^x, f_C^y), whether the object fell, and the world's
+    rolling invariants since it started (sim.world.World.invariants): the contact point's path
+    on the floor and the arc its rim rolled (m), the largest constraint residuals the
+    projection found (m, m/s) and the translation it made (slide, m)."""
 
     lam: Vec4 = msgspec.field(default_factory=lambda: [0.0] * 4)
     fell: bool = False
     c_robots: Vec3 = msgspec.field(default_factory=lambda: [0.0] * 3)
+    contact_path_m: float = 0.0
+    rim_arc_m: float = 0.0
+    constraint_residual_max: float = 0.0
+    velocity_residual_max: float = 0.0
+    slide_m: float = 0.0
 
 
 class SetpointMsg(Msg):

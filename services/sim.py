@@ -104,6 +104,7 @@ class SimService(ServiceBase):
         self.t_px4_mocap = 0.0
         self.t_px4_faults = 0.0
         self._slackened: dict[str, bool] = {}
+        self._robots_new = False
 
     def _start_emulators(self) -> None:
         """One UR controller emulator per `ur` robot, under the UR ports lock."""
@@ -315,7 +316,7 @@ class SimService(ServiceBase):
 
     def setup(self) -> None:
         from planner.allocation import c_from_robots
-        from services.layout import c_start, q_start, team
+        from services.layout import q_start, team
 
         self._start_emulators()
         obj = self.dep.load_object()
@@ -325,13 +326,14 @@ class SimService(ServiceBase):
 
         self._start_px4(tm)
 
-        def c_of(positions: list[np.ndarray]) -> np.ndarray:
-            hint = self.world.truth()["C"] if self.world is not None else None
+        def c_of(positions: list[np.ndarray], c: np.ndarray, g: np.ndarray) -> np.ndarray:
+            """C for the robots' attachment points and the object's C and contact point G (a
+            taut cable team puts C where its rods meet the sphere about G through C)."""
             if self.px4_load is not None:  # emulated vehicles: cables as rods while taut
-                return self.px4_load.c_of(positions, c_start(self.dep) if hint is None
-                                          else hint)
-            return np.asarray(c_from_robots(tm, positions, c_hint=hint,
-                                            taut=self.p.cables == "rigid")[0], float)
+                return self.px4_load.c_of(positions, c, g)
+            return np.asarray(c_from_robots(tm, positions, c_hint=c,
+                                            taut=self.p.cables == "rigid", contact=g)[0],
+                              float)
 
         c_spin = self.p.c_spin
         if c_spin < 0:  # from the energy lost per free step, as sim/closedloop calibrates it
@@ -372,8 +374,7 @@ class SimService(ServiceBase):
         except (OSError, ValueError, KeyError):
             return
         if y.shape == (10,) and np.all(np.isfinite(y)):
-            self.world.y = y
-            self.world.c_obs = self.world.truth()["C"]
+            self.world.reset_state(y)
             self.log.info("resumed the world from %s", self.state_file)
 
     def _persist(self) -> None:
@@ -387,7 +388,7 @@ class SimService(ServiceBase):
     def handle(self, key: str, msg: RobotStateMsg) -> None:
         self.robot_pos[msg.robot_id] = (msg.t_meas, np.array(msg.position),
                                         np.array(msg.velocity), np.array(msg.acceleration))
-        self._drive_world()
+        self._robots_new = True  # the world takes them at its next tick (once per tick)
 
     def _drive_world(self) -> None:
         """C from every robot's latest attachment point, brought to a common time."""
@@ -414,6 +415,9 @@ class SimService(ServiceBase):
         if now - w.t > 2.0 / self.tick_hz:
             self.count("behind_ticks")
         self._step_px4(now)
+        if self._robots_new:
+            self._robots_new = False
+            self._drive_world()
         w.advance(now, max_steps=int(0.05 * self.p.rate_hz) + 2, exact=True)
         t = w.t
         self._push_wrench(t)
@@ -425,7 +429,9 @@ class SimService(ServiceBase):
                 t_meas=t, q=_l(tr["q"]), qd=_l(tr["qd"]), G=_l(tr["G"]), D=_l(tr["D"]),
                 C=_l(tr["C"]), energy=tr["energy"], energy_osc=tr["energy_osc"], valid=True,
                 source="sim", lam=_l(tr["lam"]), fell=tr["fell"], c_robots=_l(tr["c_robots"]),
-                t_pub=time.monotonic()))
+                t_pub=time.monotonic(), contact_path_m=tr["contact_path_m"],
+                rim_arc_m=tr["rim_arc_m"], constraint_residual_max=tr["constraint_residual_max"],
+                velocity_residual_max=tr["velocity_residual_max"], slide_m=tr["slide_m"]))
         if self.imu_model is not None:  # sensor models: their own rates, noise and latency
             y = w.y
             for smp in self.imu_model.sample(t, y):

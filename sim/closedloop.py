@@ -59,7 +59,8 @@ def free_loss(obj: ObjectModel, nutation_deg: float, amplitude_deg: float, c_spi
     refs[:, :, 0] = c[0]
     refs[:, :, 1] = c[1]
     traj = np.empty((n, 10))
-    dae.rk4_run(y, np.array(obj.params), refs, np.zeros(3), c_spin, dt, traj, np.empty((0, 4)))
+    dae.rk4_run(y, np.array(obj.params), refs, np.zeros(3), c_spin, dt, traj, np.empty((0, 4)),
+                np.empty(0))
     pd = traj[:, 9]
     k0 = 20
     neg = np.where(pd[k0:] < 0)[0]
@@ -219,6 +220,7 @@ class ClosedLoopSim:
         self._chunks = 0
         self.latency = lat
         self._refs = np.empty((self.scfg.chunk, 3, 6))
+        self.stats = np.zeros(dae.N_STATS)  # the rolling invariants (dae.rk4_run)
         self.fell = False
         self.fall_reason = ""
         self._rec: dict[str, list] = {k: [] for k in ("t", "y", "c", "g", "e", "eo", "ph")}
@@ -246,7 +248,7 @@ class ClosedLoopSim:
             refs[:, j, 2:4] = v[sl, :2]
             refs[:, j, 4:6] = a[sl, :2]
         dae.rk4_run(self.y, self.p, refs, np.zeros(3), self.c_spin, dt, np.empty((0, 10)),
-                    np.empty((0, 4)))
+                    np.empty((0, 4)), self.stats)
         self.t += n * dt
         if not math.isfinite(float(self.y.sum())):
             self.fell = True
@@ -426,6 +428,7 @@ class ClosedLoopSim:
             "energy_desired_j": ed,
             "mode": guid.mode if guid else None,
         }
+        out.update(rolling_invariants(self.stats))
         if guid is not None and guid.mode == "waypoint":
             # C' when the gait left WALK (the raise afterwards moves C back over G)
             ph = np.array(res.phase)
@@ -462,6 +465,19 @@ class ClosedLoopSim:
         if math.isfinite(hd):
             return hd
         return heading_of(0.0)
+
+
+def rolling_invariants(stats: np.ndarray) -> dict:
+    """The world's rolling invariants from `dae.rk4_run`'s stats: slip_ratio (the contact
+    point's path on the floor over the arc its rim rolled through: 1 while it rolls without
+    slipping), the largest constraint residuals the projection found and the translation it
+    made (slide_m)."""
+    arc = float(stats[dae.STAT_ARC])
+    return {"slip_ratio": float(stats[dae.STAT_PATH]) / arc if arc > 0 else math.nan,
+            "contact_path_m": float(stats[dae.STAT_PATH]), "rim_arc_m": arc,
+            "constraint_residual_max": float(stats[dae.STAT_RES_C]),
+            "velocity_residual_max": float(stats[dae.STAT_RES_V]),
+            "slide_m": float(stats[dae.STAT_SLIDE])}
 
 
 def straight_heading(psi: float) -> float:

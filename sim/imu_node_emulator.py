@@ -120,7 +120,7 @@ def truth_stream(obj: ObjectModel, cfg: EmulatorConfig) -> Iterator[tuple[float,
     t = 0.0
     yield t, y.copy()
     while True:
-        dae.rk4_run(y, p, refs, np.zeros(3), 0.0, DT, traj, lam)
+        dae.rk4_run(y, p, refs, np.zeros(3), 0.0, DT, traj, lam, np.empty(0))
         for k in range(len(traj)):
             t += DT
             yield t, traj[k].copy()

@@ -312,7 +312,7 @@ def scripted_walk(obj: ObjectModel, duration: float, nutation: float = math.radi
         t = k * dt
         for j, h in enumerate((0.0, 0.5 * dt, dt)):
             refs[0, j] = c_ref(t + h)
-        dae.rk4_run(y, p, refs, fext, c_spin, dt, traj, lam)
+        dae.rk4_run(y, p, refs, fext, c_spin, dt, traj, lam, np.empty(0))
         t1 = (k + 1) * dt
         ts[k + 1] = t1
         ys[k + 1] = y

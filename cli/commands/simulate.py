@@ -11,7 +11,7 @@ from cli.common import CliError, add_json_flag, emit, load_object_arg, parse_xy,
 SETTINGS = ("single-arm-caging", "single-quad-caging", "dual-arm-cable", "dual-quad-cable")
 KEYS = ("steps", "net_forward_m", "forward_per_step_m", "speed_m_s", "amplitude_deg_mean",
         "amplitude_deg_std", "energy_error_rel_rms", "heading_error_deg_max", "fell", "phases",
-        "realtime_factor")
+        "realtime_factor", "slip_ratio", "constraint_residual_max")
 
 
 def register(sub) -> None:

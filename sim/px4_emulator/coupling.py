@@ -16,8 +16,10 @@ of C (cable: |a - C| <= length - hook_margin_m, slack; caging: within `caging_ca
 vehicle lands or disarms: vehicles take off from the ground far from C and land away from it.
 Until hooked and after release the vehicle neither feels nor moves the object. `c_of` is where
 the world puts C: a taut cable is a rod (bilateral) until the statics would make it push, then
-it is slack until its vehicle pulls it to its length again; so C is a smooth function of the
-vehicles' positions between those events (the world differentiates it for C's velocity).
+it is slack until its vehicle pulls it to its length again; C is where the rods meet the
+sphere about the object's contact point G through its C (the rim point at G is at rest while
+it rolls), so a smooth function of the vehicles' positions between those events (the world
+differentiates it for C's velocity).
 
 `force(i, position)` is what an emulator's force hook calls (250 Hz, its own thread); `update`
 is called by the world's tick. Both only swap immutable tuples, so no lock is needed.
@@ -133,40 +135,28 @@ class ObjectLoad:
             elif self.hooked[i] and not flying[i]:
                 self.released[i] = True
 
-    def c_of(self, points: Sequence[np.ndarray], hint: np.ndarray) -> np.ndarray:
+    def c_of(self, points: Sequence[np.ndarray], hint: np.ndarray,
+             contact: np.ndarray | None = None) -> np.ndarray:
         """Where C is for the vehicles' attachment points: a taut cable is a rod of its length
-        (C on its sphere), so C is the point nearest to `hint` (where the object has C) on the
-        intersection of the taut cables' spheres; a caging vehicle holds C at its point;
-        without either C stays at the hint. Smooth in the points (no slack test inside: the
-        taut/slack state changes only in `update`), so the world can differentiate it."""
+        and the object turns about its contact point G (`contact`; `hint` is the object's C),
+        so C is where the taut rods meet the sphere about G through the hint, the point nearer
+        to the hint (planner.cables.locate_c_taut); a caging vehicle holds C at its point; with
+        neither C stays where it was at the last `update` (held). Smooth in the points (no
+        slack test inside: the taut/slack state changes only in `update`), so the world can
+        differentiate it along the vehicles' motion."""
+        from planner.cables import locate_c_taut
+
         h = np.asarray(hint, float)
         cage = [np.asarray(points[i], float) for i, a in enumerate(self.att)
                 if a.kind == "caging" and self.engaged(i)]
         if cage:
             return np.mean(cage, axis=0)
-        taut = [i for i in range(len(self.att)) if self.taut[i] and self.engaged(i)]
+        taut = [i for i in range(len(self.att)) if self.taut[i] and self.engaged(i)][:2]
         if not taut:
-            return h.copy()
-        if len(taut) == 1:
-            (i,) = taut
-            p = np.asarray(points[i], float)
-            r = h - p
-            n = float(np.linalg.norm(r))
-            return p + self.att[i].length * (r / n if n > 1e-9 else -EZ)
-        i, j = taut[:2]
-        p1, p2 = np.asarray(points[i], float), np.asarray(points[j], float)
-        l1, l2 = self.att[i].length, self.att[j].length
-        d = float(np.linalg.norm(p2 - p1))
-        if d < 1e-9:
-            return h.copy()
-        e = (p2 - p1) / d
-        a = (d * d + l1 * l1 - l2 * l2) / (2 * d)
-        m = p1 + a * e
-        r = math.sqrt(max(l1 * l1 - a * a, 0.0))
-        w = h - m
-        w = w - (w @ e) * e
-        nw = float(np.linalg.norm(w))
-        return m + r * (w / nw if nw > 1e-9 else -EZ)
+            return self._c.copy() if np.all(np.isfinite(self._c)) else h.copy()
+        P = np.array([points[i] for i in taut], float)
+        L = np.array([self.att[i].length for i in taut])
+        return locate_c_taut(P, L, h, contact=contact)[0]
 
     def update(self, c: np.ndarray, force_at_c: np.ndarray, g_hat: np.ndarray | None,
                vehicle_positions: Sequence[np.ndarray], dt: float = 0.005) -> np.ndarray:

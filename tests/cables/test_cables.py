@@ -123,7 +123,8 @@ def test_v_stays_taut_over_a_free_rocking_period():
     refs = np.zeros((n, 3, 6))
     refs[:, :, 0], refs[:, :, 1] = C[0], C[1]
     traj, lam = np.zeros((n, 10)), np.zeros((n, 4))
-    dae.rk4_run(np.concatenate([q, np.zeros(5)]), P, refs, np.zeros(3), 0.0, 1e-3, traj, lam)
+    dae.rk4_run(np.concatenate([q, np.zeros(5)]), P, refs, np.zeros(3), 0.0, 1e-3, traj, lam,
+                np.empty(0))
     assert traj[:, 4].min() < -0.5   # swung through to the other side
     tmin = math.inf
     for k in range(1, n, 25):

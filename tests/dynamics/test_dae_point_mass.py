@@ -1,7 +1,8 @@
 """The point-mass path of the compiled solve (`pm_angle`, `pm_rate`: M = m J^T J,
 h = m J^T Jdot qdot + grad V) equals the general Lagrangian path (`dyn_terms`: M, h, A, Adot qdot
 from T and V) and the dense solve of (3) to round-off, with and without Baumgarte terms; the
-projection is the exact least-norm one; the batch kernel steps each object as `rk4_run` does."""
+projection is the correction of least kinetic energy and rolls C onto its reference; the batch
+kernel steps each object as `rk4_run` does."""
 
 from __future__ import annotations
 
@@ -120,24 +121,54 @@ def test_baumgarte_terms_equal_a_dense_solve_with_the_same_right_hand_side():
         np.testing.assert_allclose(lam, x[5:], rtol=0, atol=TOL * max(1.0, np.max(np.abs(x))))
 
 
-def test_projection_is_the_least_norm_correction():
+def test_projection_is_the_correction_of_least_kinetic_energy():
+    """q_dot onto A q_dot = (0, 0, v_C) by the correction that minimises dq^T M dq (what an
+    impulse at G and C does), M the general mass matrix; C already on its reference leaves
+    the configuration as it is (bit for bit on the grid of x_D, y_D)."""
     obj = PRESETS["medium-steel"]
     p = np.array(obj.params)
     rng = np.random.default_rng(6)
     for _ in range(20):
         y = _random_state(rng)
         ref = rng.uniform(-1, 1, 6)
+        ref[:2] = dae.c_position(y[:5], obj.params)[:2]
         yp = y.copy()
         dae.project(yp, p, ref)
-        _, _, A, _ = _general_terms(y, obj.params)   # A depends on the angles only
+        M, _, A, _ = _general_terms(y, obj.params)   # M, A depend on the angles only
         target = np.array([0.0, 0.0, ref[2], ref[3]])
-        expected = y[5:] - np.linalg.lstsq(A, A @ y[5:] - target, rcond=None)[0]
-        np.testing.assert_allclose(yp[5:], expected, rtol=0, atol=1e-13)
-        np.testing.assert_allclose(A @ yp[5:], target, rtol=0, atol=1e-14)
+        K = np.zeros((9, 9))
+        K[:5, :5] = M
+        K[:5, 5:] = A.T
+        K[5:, :5] = A
+        dq = np.linalg.solve(K, np.concatenate([np.zeros(5), target - A @ y[5:]]))[:5]
+        np.testing.assert_allclose(yp[5:], y[5:] + dq, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(A @ yp[5:], target, rtol=0, atol=1e-13)
         np.testing.assert_array_equal(yp[2:5], y[2:5])
-        # C lands on the reference up to the floating-point grid of x_D, y_D
         c = dae.c_position(yp[:5], obj.params)[:2]
         assert np.all(np.abs(c - ref[:2]) <= np.spacing(np.abs(yp[:2])))
+
+
+def test_projection_rolls_the_object_onto_a_jumped_reference():
+    """C off its reference by millimetres is brought back by rolling: the configuration change
+    keeps the rim point at G in place (A_G dq = 0 up to second order), where moving x_D, y_D
+    (sliding the object) would not."""
+    obj = PRESETS["large-steel"]
+    p = np.array(obj.params)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        y = release_state(obj, rng.uniform(0.2, 0.9), rng.uniform(-0.5, 0.5))
+        c = dae.c_position(y[:5], obj.params)
+        e = rng.uniform(-3e-3, 3e-3, 2)
+        ref = np.array([c[0] + e[0], c[1] + e[1], 0.0, 0.0, 0.0, 0.0])
+        yp = y.copy()
+        dae.project(yp, p, ref)
+        c1 = dae.c_position(yp[:5], obj.params)[:2]
+        assert np.all(np.abs(c1 - ref[:2]) <= np.spacing(np.abs(yp[:2])))
+        _, _, A, _ = _general_terms(0.5 * (y + yp), obj.params)
+        dq = yp[:5] - y[:5]
+        slide = np.linalg.norm(A[:2] @ dq)
+        assert slide < 1e-3 * np.linalg.norm(e), (slide, e)
+        assert np.linalg.norm(dq[2:]) > 0.1 * np.linalg.norm(e) / obj.apex_height  # it rolled
 
 
 def test_batch_steps_each_object_like_rk4_run():
@@ -154,7 +185,7 @@ def test_batch_steps_each_object_like_rk4_run():
         y = Y[i].copy()
         refs = np.broadcast_to(R[i], (n, 3, 6)).copy()
         dae.rk4_run(y, P[i], refs, np.zeros(3), float(cs[i]), dt, np.empty((0, 10)),
-                    np.empty((0, 4)))
+                    np.empty((0, 4)), np.empty(0))
         np.testing.assert_array_equal(Yb[i], y)
         # damped: the motion has lost energy, the constraints still hold
         T0, V0 = dae.energy(Y[i], objs[i].params)

@@ -31,7 +31,8 @@ def test_height_follows_the_horizontal_motion_as_the_dae_does(delta):
     refs[..., 2:4] = v[:, :2].reshape(n, 3, 2)
     refs[..., 4:6] = a[:, :2].reshape(n, 3, 2)
     traj = np.empty((n, 10))
-    dae.rk4_run(y, np.array(obj.params), refs, np.zeros(3), 0.0, dt, traj, np.empty((0, 4)))
+    dae.rk4_run(y, np.array(obj.params), refs, np.zeros(3), 0.0, dt, traj, np.empty((0, 4)),
+                np.empty(0))
     cz = np.array([points(obj, traj[k, :5])["C"][2] for k in range(n)])
     pred = np.array([height_about_contact(g, radius, c0 + p[3 * k + 2], v[3 * k + 2],
                                           a[3 * k + 2]) for k in range(n)])

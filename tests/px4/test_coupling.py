@@ -102,6 +102,12 @@ def test_taut_cables_are_rods_and_c_is_where_the_object_has_it_on_their_circle()
     # the vehicles move together: C moves with them
     shift = np.array([0.05, 0.1, 0.0])
     assert np.allclose(load.c_of([p + shift for p in vp], c + shift), c + shift, atol=1e-9)
+    # with the object's contact point: on the rods and on the sphere about G through the
+    # object's C, the point the object can reach by rolling (its height is the object's)
+    c = load.c_of(vp, hint, G)
+    for p in vp:
+        assert np.linalg.norm(c - p) == pytest.approx(1.0, abs=1e-9)
+    assert np.linalg.norm(c - G) == pytest.approx(np.linalg.norm(hint - G), abs=1e-9)
     # no taut cable: C stays where the object has it
     load.taut = [False, False]
     assert np.allclose(load.c_of(vp, hint), hint)

@@ -17,7 +17,7 @@ OBJ = load_object("large-steel")
 def _world(phi_dot0: float = 0.0, **kw) -> tuple[World, np.ndarray]:
     c0 = np.array([0.0, 0.0, OBJ.height_for_nutation(math.radians(20.0))])
     q0 = configuration(OBJ, c0, math.radians(20.0))
-    w = World(OBJ, q0, lambda ps: ps[0], phi_dot0=phi_dot0, **kw)
+    w = World(OBJ, q0, lambda ps, c, g: ps[0], phi_dot0=phi_dot0, **kw)
     return w, points(OBJ, q0)["C"]
 
 
@@ -98,7 +98,7 @@ def _kick_response(with_acceleration: bool) -> tuple[float, float]:
     q0 = configuration(OBJ, c0, nut)
     c = points(OBJ, q0)["C"]
     move = Move(0.05, 0.3, np.array([0.08, 0.0, 0.0]))
-    w = World(OBJ, q0, lambda ps: ps[0])
+    w = World(OBJ, q0, lambda ps, c, g: ps[0])
     phis = []
     for k in range(240):
         t = 0.005 * k
@@ -115,17 +115,86 @@ def _kick_response(with_acceleration: bool) -> tuple[float, float]:
     refs[..., 2:4] = v[:, :2].reshape(n, 3, 2)
     refs[..., 4:6] = a[:, :2].reshape(n, 3, 2)
     traj = np.empty((n, 10))
-    dae.rk4_run(y, np.array(OBJ.params), refs, np.zeros(3), 0.0, 1e-3, traj, np.empty((0, 4)))
+    dae.rk4_run(y, np.array(OBJ.params), refs, np.zeros(3), 0.0, 1e-3, traj, np.empty((0, 4)),
+                np.empty(0))
     return max(phis), float(np.abs(traj[:, 4]).max())
 
 
 def test_a_tilt_of_c_rocks_the_object_as_the_exact_trajectory_does():
-    """With the robots' acceleration C's reference is smooth and a sideways tilt of C rocks the
-    object as the exact trajectory does; with velocity alone C's velocity steps at every
-    robot state and the DAE's velocity projection absorbs the steps: the tilt then mostly
-    turns the object about the vertical (the PX4 swing-up stalled at ~1 deg for this)."""
+    """A sideways tilt of C sampled at 200 Hz rocks the object as the exact trajectory at
+    every DAE step does, whether the robots report their acceleration or not: the world joins
+    each new state to the reference without a jump, and what is left its projection absorbs
+    by rolling (the mass-weighted correction), not by turning the object about the vertical
+    (the PX4 swing-up once stalled at ~1 deg for a reference whose velocity stepped)."""
     world, exact = _kick_response(with_acceleration=True)
     assert exact > math.radians(1.0)
     assert world == pytest.approx(exact, rel=0.05)
     stepped, _ = _kick_response(with_acceleration=False)
-    assert stepped < 0.5 * exact
+    assert stepped == pytest.approx(exact, rel=0.05)
+
+
+def _rock_with_noisy_states(noise_m: float, seed: int = 1) -> dict:
+    """The object rocked by a sideways sine of C for 6 s, the robot's states at 200 Hz with
+    position noise and without acceleration (the worst a robot may report)."""
+    nut = math.radians(30.0)
+    c0 = np.array([0.0, 0.0, OBJ.height_for_nutation(nut)])
+    q0 = configuration(OBJ, c0, nut)
+    c = points(OBJ, q0)["C"]
+    w = World(OBJ, q0, lambda ps, c, g: ps[0])
+    rng = np.random.default_rng(seed)
+    amp, om = 0.06, 2 * math.pi * 0.8
+    for k in range(1200):
+        t = 0.005 * k
+        p = c + np.array([amp * math.sin(om * t), 0.0, 0.0]) + rng.normal(0, noise_m, 3)
+        v = np.array([amp * om * math.cos(om * t), 0.0, 0.0])
+        w.set_robots(t, [p], [v])
+        w.advance(t + 0.005, max_steps=10, exact=True)
+    return w.truth()
+
+
+def test_the_world_rolls_without_slipping_on_noisy_robot_states():
+    """Rolling without slipping: the contact point's path on the floor is as long as the arc
+    its rim rolls through, even when the robots' states jitter by a millimetre (a projection
+    that met each jump by translating the object made it 40 % longer)."""
+    tr = _rock_with_noisy_states(1e-3)
+    assert tr["rim_arc_m"] > 0.3   # it rocked
+    assert tr["slip_ratio"] == pytest.approx(1.0, abs=0.005)
+    assert tr["slide_m"] < 1e-4 * tr["rim_arc_m"]
+    clean = _rock_with_noisy_states(0.0)
+    assert clean["slip_ratio"] == pytest.approx(1.0, abs=1e-6)
+    assert clean["constraint_residual_max"] < 1e-6   # the joined reference is continuous
+    assert tr["constraint_residual_max"] > clean["constraint_residual_max"]
+
+
+def test_a_cable_pair_puts_c_on_its_rods_at_the_objects_height():
+    """Two taut cables (planner.cables.locate_c_taut with the object's contact point): the
+    object's own C stays at each cable's length from its anchor while the anchors move (C
+    where the V's circle meets the sphere about G through C)."""
+    from planner.cables import locate_c_taut
+
+    nut = math.radians(40.0)
+    c0 = np.array([0.0, 0.0, OBJ.height_for_nutation(nut)])
+    q0 = configuration(OBJ, c0, nut)
+    c = points(OBJ, q0)["C"]
+    L = np.array([1.0, 1.0])
+    anchors0 = np.array([c + [-0.5, -0.3, 0.75], c + [0.5, -0.3, 0.75]])
+    anchors0[:, 2] = c[2] + np.sqrt(L[0] ** 2 - 0.5 ** 2 - 0.3 ** 2)
+
+    def c_of(ps, c, g):
+        return locate_c_taut(np.array(ps), L, c, contact=g)[0]
+
+    w = World(OBJ, q0, c_of)
+    err = []
+    for k in range(600):
+        t = 0.005 * k
+        d = np.array([0.05 * math.sin(2 * math.pi * 0.7 * t), 0.0, 0.0])
+        v = np.array([0.05 * 2 * math.pi * 0.7 * math.cos(2 * math.pi * 0.7 * t), 0.0, 0.0])
+        P = anchors0 + d
+        w.set_robots(t, list(P), [v, v])
+        w.advance(t + 0.005, max_steps=10, exact=True)
+        cw = w.truth()["C"]
+        err.append(max(abs(np.linalg.norm(cw - P[i]) - L[i]) for i in range(2)))
+    tr = w.truth()
+    assert tr["rim_arc_m"] > 0.05
+    assert max(err[20:]) < 2e-3   # on the rods (to the extrapolation between states)
+    assert tr["slip_ratio"] == pytest.approx(1.0, abs=0.005)
