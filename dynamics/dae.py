@@ -16,6 +16,13 @@ a point mass at CM, so the compiled path uses M = m J^T J and h = m J^T (Jdot q_
 scalars and tuples, no arrays, and shares the sines and cosines of the angles and the
 angle-only terms between the projection at the end of a step and the first stage of the next.
 `dyn_terms` (the general M, h from T) and `solve_dense`, the plain numpy solve of (3), check it.
+
+`rk4_run` projects every step back onto the constraints the way the physics would: C onto its
+reference by *rolling* (the configuration change of least kinetic metric that keeps the rim
+point at G in place), q_dot by the correction of least kinetic energy (Gauss: what an impulse
+at G and C does). An input that jumps therefore never slides the object, and the run's
+rolling invariants (the contact point's path on the floor against the arc its rim rolled,
+the residuals found, any slide) are accumulated for the world to report.
 """
 
 from __future__ import annotations
