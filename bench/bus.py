@@ -1,19 +1,17 @@
-"""Bus benchmark: end-to-end latency in a running SITL and the logger's sustained rate.
+"""Bus benchmark: end-to-end latency in the SITL `make sitl` runs and the logger's rate.
 
     python bench/bus.py --json
     -> {"latency_ms_p50", "latency_ms_p99", "logger_msgs_per_s", ...}
 
-latency: sensor sample (the sim's measurement, t_meas) -> estimator -> planner -> setpoint
-arriving at the robot service, from the message timestamps of a SITL walk of
-single-arm-caging with sim robots and the estimator passing the truth through (so the figure
-is the system's, not the emulated sensors' modelled delivery delay) (target p99 <= 5 ms),
-as deployed (the latency chain at
+latency: the chain `make sitl` runs (the dual-quad-cable field deployment in SITL: the mocap
+bridge, the filter, the planner, the px4 robot services), from the measurement time of a
+sensor sample to its setpoint arriving at the robot service, less the sensor's modelled
+transport delay (the run report's figure; target p99 <= 5 ms), as deployed (the chain at
 realtime priority, services/sched.py) and, as the same-run baseline, with every service at
 normal priority (`baseline_normal_priority`, `p99_ratio_to_baseline`); `latency_hops_ms`
-splits it into sim / estimator / planner / robot. logger: a client publishes N messages
-reliably (congestion control BLOCK) on 4 keys as fast as it can; the rate is N over the time
-until the logger's health reports all of them written, and the MCAP must hold all N (no drops;
-target >= 20000 msg/s).
+splits it into hops. logger: a client publishes N messages reliably (congestion control
+BLOCK) on 4 keys as fast as it can; the rate is N over the time until the logger's health
+reports all of them written, and the MCAP must hold all N (no drops; target >= 20000 msg/s).
 """
 
 from __future__ import annotations
@@ -29,20 +27,15 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-def _variant(src: Path, dst: Path, priority: str | None = None) -> Path:
-    """The deployment with the estimator passing the sim's truth through (the chain's own
-    latency, without the emulated sensors' modelled delivery latency of 8-12 ms) and, for the
-    baseline, every service at `priority`."""
+def _variant(src: Path, dst: Path, priority: str) -> Path:
+    """The deployment with every service at `priority` (the baseline)."""
     import tomllib
 
     import tomli_w
 
     raw = tomllib.loads(src.read_text())
     for svc in raw.get("services", {}).values():
-        if svc.get("kind") == "estimator":
-            svc["backend"] = "truth"
-        if priority:
-            svc["priority"] = priority
+        svc["priority"] = priority
     dst.write_text(tomli_w.dumps(raw))
     return dst
 
@@ -52,19 +45,19 @@ def _sched(rep: dict) -> dict:
 
 
 def bench_latency(duration: float, out: Path, baseline: bool) -> dict:
-    """The SITL latency as deployed (the chain at realtime priority where the host allows it)
-    and, as the same-run baseline, with every service at normal priority."""
+    """The SITL latency of the flagship deployment as deployed (the chain at realtime priority
+    where the host allows it) and, as the same-run baseline, with every service at normal
+    priority."""
     from cli.commands.sitl import config_for, run_sitl
 
-    src = config_for("single-arm-caging")
-    rep = run_sitl(str(_variant(src, out / "as-deployed.toml")), "sim", duration,
-                   out / "as-deployed")
+    src = config_for("dual-quad-cable")
+    rep = run_sitl(str(src), None, duration, out / "as-deployed")
     res = {"latency_ms_p50": rep["latency_ms_p50"], "latency_ms_p99": rep["latency_ms_p99"],
            "latency_samples": rep["latency_samples"], "sitl_steps": rep["steps"],
            "latency_hops_ms": rep.get("latency_hops_ms", {}), "sched": _sched(rep)}
     if baseline:
         cfg = _variant(src, out / "normal.toml", priority="normal")
-        base = run_sitl(str(cfg), "sim", duration, out / "normal")
+        base = run_sitl(str(cfg), None, duration, out / "normal")
         res["baseline_normal_priority"] = {
             "latency_ms_p50": base["latency_ms_p50"], "latency_ms_p99": base["latency_ms_p99"],
             "latency_hops_ms": base.get("latency_hops_ms", {})}

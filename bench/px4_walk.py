@@ -14,7 +14,7 @@ The same parts the SITL run steps, called directly in one loop on a simulated cl
 The vehicles start in the slack formation in offboard, hooked; then pre-tension, the gait,
 `stop` at --duration, raise, slacken; the run ends at LAND (or when the object fell).
 
-    .venv/bin/python bench/px4_walk.py [--config services/configs/dual-quad-cable-px4.toml]
+    .venv/bin/python bench/px4_walk.py [--config docker/config/field-dual-quad-cable.toml]
         [--duration 60] [--latency-ms 20] [--gait KEY=VALUE]... [--flight KEY=VALUE]...
         [--px4 NAME=VALUE]... [--emulator KEY=VALUE]... [--json]
 
@@ -72,8 +72,17 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         gait_over: dict | None = None, flight_over: dict | None = None,
         px4_over: dict | None = None, emu_over: dict | None = None,
         t_end_max: float = 60.0, trace: bool = False, ideal: bool = False) -> dict:
-    """One walk: returns the figures (and the trace if asked)."""
-    dep = load_deployment(config)
+    """One walk of a deployment file (a field file: as `rockwalk sitl` runs it, with its
+    world); returns the figures (and the trace if asked)."""
+    import tempfile
+
+    from cli.commands.sitl import sitl_config
+
+    text, _, _ = sitl_config(str(config))
+    with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as f:
+        f.write(text)
+    dep = load_deployment(f.name)
+    Path(f.name).unlink()
     if gait_over:
         dep.gait = {**dep.gait, **gait_over}
     obj = dep.load_object()
@@ -112,7 +121,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
     vehicles = []
     for i, r in enumerate(tm.robots):
         be = dict(robots[r.id].params.backend)
-        mp = MultirotorParams(**{**dict(be.get("emulator", {})), **(emu_over or {})})
+        mp = MultirotorParams(**{**dict(sim_p.emulators.get("px4", {})), **(emu_over or {})})
         table = ParamTable({**dict(be.get("px4_params", {})), **(px4_over or {})})
         if r.attachment == "cable":
             p0 = slack_point(c0, np.asarray(starts[r.id], float), r.cable_length, fcfg.slack_m)
@@ -288,7 +297,8 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default=str(ROOT / "services/configs/dual-quad-cable-px4.toml"))
+    ap.add_argument("--config", default=str(ROOT / "docker/config/field-dual-quad-cable.toml"),
+                    help="a field deployment file (default: the dual-quad-cable one)")
     ap.add_argument("--duration", type=float, default=60.0, help="walking s before stop")
     ap.add_argument("--latency-ms", type=float, default=20.0)
     ap.add_argument("--gait", action="append", default=[], help="GaitConfig KEY=VALUE")

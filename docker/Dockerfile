@@ -32,12 +32,12 @@ COPY --from=build /wheels /wheels
 RUN pip install --no-cache-dir --no-index --find-links /wheels rockwalk \
  && rm -rf /wheels
 COPY docker/config /etc/rockwalk
-COPY services/configs /etc/rockwalk/sitl
 RUN mkdir -p /var/lib/rockwalk/runs /home/rockwalk/.cache \
  && chown -R rockwalk:rockwalk /var/lib/rockwalk /home/rockwalk
 USER rockwalk
 WORKDIR /var/lib/rockwalk
 ENV RW_RUN_DIR=/var/lib/rockwalk/runs \
+    RW_CONFIG_DIR=/etc/rockwalk \
     NUMBA_CACHE_DIR=/home/rockwalk/.cache/numba \
     PYTHONUNBUFFERED=1
 # Compile the DAE kernels once at build time so a service starts in seconds.

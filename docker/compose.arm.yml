@@ -13,9 +13,9 @@ x-arm: &arm
     RW_ROUTER: tcp/${GROUND_STATION:-10.10.0.10}:7447
 
 services:
+  arm0:
+    <<: *arm
+    command: ["service", "robot-arm0", "--config", "/etc/rockwalk/${RW_DEPLOYMENT:-field-dual-arm-cable}.toml"]
   arm1:
     <<: *arm
     command: ["service", "robot-arm1", "--config", "/etc/rockwalk/${RW_DEPLOYMENT:-field-dual-arm-cable}.toml"]
-  arm2:
-    <<: *arm
-    command: ["service", "robot-arm2", "--config", "/etc/rockwalk/${RW_DEPLOYMENT:-field-dual-arm-cable}.toml"]

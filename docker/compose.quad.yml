@@ -1,6 +1,6 @@
 # One quadrotor's companion computer: its px4 robot service, MAVLink to the flight controller
 # on the serial port (or udp, per the deployment file).
-#   ROBOT=quad1 GROUND_STATION=10.10.0.10 docker-compose -f docker/compose.quad.yml up -d
+#   ROBOT=quad0 GROUND_STATION=10.10.0.10 docker-compose -f docker/compose.quad.yml up -d
 version: "3.8"
 
 services:
@@ -14,4 +14,4 @@ services:
       - /dev/ttyAMA0:/dev/ttyAMA0
     environment:
       RW_ROUTER: tcp/${GROUND_STATION:-10.10.0.10}:7447
-    command: ["service", "robot-${ROBOT:-quad1}", "--config", "/etc/rockwalk/${RW_DEPLOYMENT:-field-dual-quad-cable}.toml"]
+    command: ["service", "robot-${ROBOT:-quad0}", "--config", "/etc/rockwalk/${RW_DEPLOYMENT:-field-dual-quad-cable}.toml"]

@@ -72,7 +72,8 @@ class EstimatorConfig:
     mocap_pos_noise: float = 0.0005
     mocap_rot_noise: float = math.radians(0.2)
     c_noise: float = 0.0005
-    c_use_height: bool = True        # the robot holds C's height too (caging, taut cables)
+    c_use_height: bool = True        # the robot holds C's height too (taut cables; not a
+                                     # caging end-effector the rod slides through)
     # process model
     c_spin: float = 0.01
     rate_noise: float = 0.25         # rad/s^2/sqrt(Hz) on the Euler rates

@@ -1,10 +1,12 @@
 """The real motion-capture bridge: rigid-body poses from Vicon, OptiTrack, Qualisys or VRPN.
 
 Built on `motioncapture` (libmotioncapture's Python binding), whose systems are picked by name
-with a string config, the same for every vendor. This module only reads frames and turns them
-into `MocapPose` samples with their capture timestamps; it does no estimation. It handles what
-real mocap rooms do: a body that is lost (occluded: missing from the frame, or NaN), frames that
-stop coming (a gap), and a server that restarts (the connection is rebuilt with backoff).
+with a string config, the same for every vendor; the system `sitl` is the SITL world's
+emulated mocap system (sim/mocap_emulator.py) behind the same interface. This module only
+reads frames and turns them into `MocapPose` samples with their capture timestamps; it does no
+estimation. It handles what real mocap rooms do: a body that is lost (occluded: missing from
+the frame, or NaN), frames that stop coming (a gap), and a server that restarts (the connection
+is rebuilt with backoff).
 
 The capture time of a frame is the reception time minus the system's configured latency, since
 the binding exposes no per-frame timestamp.
@@ -12,7 +14,9 @@ the binding exposes no per-frame timestamp.
 
 from __future__ import annotations
 
+import json
 import math
+import socket
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -22,7 +26,7 @@ from typing import Any, Protocol
 import numpy as np
 
 SYSTEMS = ("vicon", "optitrack", "optitrack_closed_source", "qualisys", "vrpn", "nokov",
-           "motionanalysis", "fzmotion", "mock")
+           "motionanalysis", "fzmotion", "mock", "sitl")
 
 
 class MocapError(RuntimeError):
@@ -49,7 +53,47 @@ class _System(Protocol):
 Connector = Callable[[str, dict[str, str]], _System]
 
 
+@dataclass
+class _Quat:
+    w: float
+    x: float
+    y: float
+    z: float
+
+
+@dataclass
+class _Body:
+    position: np.ndarray
+    rotation: _Quat
+
+
+class SitlMocap:
+    """The SITL world's mocap system (sim/mocap_emulator.py) as a client sees a vendor's:
+    `waitForNextFrame()` then `rigidBodies`. hostname "HOST:PORT"; one JSON line per frame."""
+
+    def __init__(self, hostname: str, timeout_s: float = 2.0) -> None:
+        host, _, port = hostname.rpartition(":")
+        if not host or not port.isdigit():
+            raise MocapError(f"mocap system 'sitl' needs hostname HOST:PORT, got '{hostname}'")
+        self._sock = socket.create_connection((host, int(port)), timeout=timeout_s)
+        self._file = self._sock.makefile("rb")
+        self.rigidBodies: dict[str, _Body] = {}
+
+    def waitForNextFrame(self) -> None:  # noqa: N802 - the vendor bindings' name
+        line = self._file.readline()
+        if not line:
+            raise ConnectionError("the SITL mocap system closed the connection")
+        try:
+            bodies = json.loads(line)["bodies"]
+            self.rigidBodies = {str(k): _Body(np.array(v[:3], float), _Quat(*map(float, v[3:7])))
+                                for k, v in bodies.items()}
+        except (ValueError, KeyError, TypeError, IndexError) as e:
+            raise ValueError(f"malformed SITL mocap frame: {e}") from None
+
+
 def _connect_motioncapture(system: str, cfg: dict[str, str]) -> _System:
+    if system == "sitl":
+        return SitlMocap(cfg.get("hostname", ""))
     import motioncapture
 
     return motioncapture.connect(system, cfg)

@@ -79,10 +79,32 @@ class Limits:
             raise SetpointRejected(f"setpoint speed {speed:.3f} m/s exceeds {self.max_speed} m/s")
 
 
+Ports = Callable[[str], int]  # ("udp" | "tcp") -> a free port on 127.0.0.1
+
+
 class Robot(ABC):
-    """One robot. Methods are async because every real backend talks to firmware."""
+    """One robot. Methods are async because every real backend talks to firmware.
+
+    A backend class also declares what the rest of the system asks about it (services, the
+    planner and the SITL never test a type's name): `flies` (takes off and lands: landed or
+    disarmed during the gait means down), `fixed_base` (an arm on a base: a workspace whose edge
+    the gait must respect), `wants_mocap` (its service forwards the robot's mocap pose to it),
+    `emulator` (the SITL device emulator that stands in for its hardware, "" for none) and
+    `sitl_endpoint` (the config keys that point it at that emulator on loopback)."""
 
     type_name: str = ""
+    flies: bool = False
+    fixed_base: bool = False
+    wants_mocap: bool = False
+    emulator: str = ""
+
+    @classmethod
+    def sitl_endpoint(cls, config: Mapping[str, Any], index: int, ports: Ports
+                      ) -> dict[str, Any]:
+        """The backend config keys that replace its hardware endpoint in SITL (robot `index`
+        of its type in the deployment; `ports` gives free loopback ports); {} for none."""
+        del config, index, ports
+        return {}
 
     def __init__(self, robot_id: str, config: Mapping[str, Any]) -> None:
         self.robot_id = robot_id
@@ -147,13 +169,17 @@ def robot_types() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def create_robot(type_name: str, robot_id: str, config: Mapping[str, Any]) -> Robot:
-    """The backend registered as `type_name`, built from its config section."""
+def robot_class(type_name: str) -> type[Robot]:
+    """The backend class registered as `type_name` (its capabilities, without building one)."""
     _discover()
     try:
-        cls = _REGISTRY[type_name]
+        return _REGISTRY[type_name]
     except KeyError:
         raise RobotError(
             f"unknown robot type '{type_name}'; available: {', '.join(sorted(_REGISTRY))}"
         ) from None
-    return cls(robot_id, config)
+
+
+def create_robot(type_name: str, robot_id: str, config: Mapping[str, Any]) -> Robot:
+    """The backend registered as `type_name`, built from its config section."""
+    return robot_class(type_name)(robot_id, config)

@@ -42,7 +42,7 @@ def access_control(users: Mapping[str, Iterable[str]], *, cert_common_names: boo
     """The `access_control` section for the router.
 
     `users` maps a role (keys of PUBLISH) to the usernames (or certificate common names) of
-    the services that have it, e.g. {"planner": ["planner"], "robot": ["quad1", "quad2"]}."""
+    the services that have it, e.g. {"planner": ["planner"], "robot": ["quad0", "quad1"]}."""
     unknown = sorted(set(users) - set(PUBLISH))
     if unknown:
         raise ValueError(f"unknown role(s) {', '.join(unknown)}; roles: {', '.join(PUBLISH)}")
@@ -82,7 +82,7 @@ FIELD_USERS: dict[str, list[str]] = {
     "estimator": ["estimator"],
     "logger": ["logger"],
     "sensor": ["mocap", "imu"],
-    "robot": ["quad1", "quad2", "arm1", "arm2"],
+    "robot": ["quad0", "quad1", "arm0", "arm1"],
     "operator": ["operator"],
 }
 

@@ -63,23 +63,27 @@ class RouterParams(_S):
 
 
 class SimParams(_S):
-    """The SITL world. world: dae (the 3D DAE at rate_hz in real time). Rolling resistance:
-    c_spin (N m s), or c_spin < 0 to calibrate it so a free step loses `loss` of the
-    oscillation energy (as sim/closedloop does)."""
+    """The SITL world (services/sitl.py adds it from the setting's world file). world: dae (the
+    3D DAE at rate_hz in real time). Rolling resistance: c_spin (N m s), or c_spin < 0 to
+    calibrate it so a free step loses `loss` of the oscillation energy (as sim/closedloop does).
+    The emulated sensors stand in for the deployment's sensor services: its IMU node on CAN
+    (`imu`: sim.sensors.ImuSpec) and its mocap system (`mocap`: sim.sensors.MocapSpec of the
+    object's rigid body); sensors = ideal makes them noise-free. `emulators`: per emulator
+    (robot type), the emulated hardware's physics (px4: sim.px4_emulator.MultirotorParams;
+    sim: the emulator-free robot's config for `--robot-type sim`)."""
 
     world: str = "dae"
     rate_hz: float = 1000.0
     tick_hz: float = 200.0
     max_lag_s: float = 0.2
     truth_hz: float = 100.0
-    imu_hz: float = 100.0
-    mocap_hz: float = 50.0
     c_spin: float = -1.0
     loss: float = 0.04
     seed: int = 0
     sensors: str = "models"  # models: sim/sensors.py (noise, bias, latency); ideal: noise-free
     imu: dict[str, Any] = msgspec.field(default_factory=dict)    # sim.sensors.ImuSpec fields
     mocap: dict[str, Any] = msgspec.field(default_factory=dict)  # sim.sensors.MocapSpec fields
+    emulators: dict[str, dict[str, Any]] = msgspec.field(default_factory=dict)
     robot_stale_s: float = 0.1
     fall_nutation_deg: float = 80.0
     # robots of type sim on cables: rigid (rods, taut: the model of `rockwalk simulate`) or
@@ -352,14 +356,3 @@ def load_deployment(path: str | Path) -> Deployment:
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{path}: two robot services share a robot_id: {ids}")
     return Deployment(path, dep, bus, dict(raw.get("gait") or {}), services)
-
-
-def with_robot_type(text: str, robot_type: str) -> str:
-    """A deployment text with every robot's robot_type replaced (rockwalk sitl --robot-type)."""
-    raw = tomllib.loads(text)
-    import tomli_w
-
-    for s in (raw.get("services") or {}).values():
-        if s.get("kind") == "robot":
-            s["robot_type"] = robot_type
-    return tomli_w.dumps(raw)

@@ -3,7 +3,8 @@
 backend `truth` (SITL only): the sim's ground truth passed through with its measurement time, so
 the rest of the system can be developed and timed before the filter; backend `filter`:
 estimator.ObjectEstimator fed by `rw/1/sensor/imu/*`, `rw/1/sensor/mocap/*` and the robots'
-states (C), its state published at each IMU sample.
+states (C), its state published at each IMU sample (at each of the object's mocap poses when
+no IMU is running: the aerial settings).
 """
 
 from __future__ import annotations
@@ -35,7 +36,9 @@ class EstimatorService(ServiceBase):
         self.robot_t: dict[str, float] = {}
         self.t_c = -float("inf")  # the time of the last C pushed
         self.c_est: np.ndarray | None = None  # the last estimated C (the cables' hint)
+        self.g_est: np.ndarray | None = None  # and contact point G
         self.t_last_in = time.monotonic()
+        self.t_imu = -float("inf")  # arrival of the last IMU sample
 
     def setup(self) -> None:
         if self.backend == "truth":
@@ -69,11 +72,15 @@ class EstimatorService(ServiceBase):
         elif isinstance(msg, ImuMsg):
             self.est.push_imu(ImuSample(t=msg.t_meas, quat=np.array(msg.quat),
                                         gyro=np.array(msg.gyro), accel=np.array(msg.accel)))
+            self.t_imu = self.t_last_in
             self._publish(msg.t_meas)
         elif isinstance(msg, MocapMsg):
             self.est.push_mocap(MocapPose(t=msg.t_meas, body=msg.body,
                                           position=np.array(msg.position),
                                           quat=np.array(msg.quat)))
+            # without an IMU (the aerial settings: mocap only) the object's pose paces it
+            if msg.body == self.est.cfg.mocap_body and self.t_last_in - self.t_imu > 0.1:
+                self._publish(msg.t_meas)
         elif isinstance(msg, RobotStateMsg):
             self.robot_pos[msg.robot_id] = np.array(msg.position)
             self.robot_t[msg.robot_id] = msg.t_meas
@@ -87,15 +94,17 @@ class EstimatorService(ServiceBase):
                 if t_c <= self.t_c:
                     return
                 self.t_c = t_c
-                # cables as taut rods (what the gait relies on), C nearest the estimate
+                # cables as taut rods (what the gait relies on), C where they meet the sphere
+                # about the estimated contact point through the estimated C
                 c, _ = c_from_robots(self.team, [self.robot_pos[i] for i in ids],
-                                     c_hint=self.c_est, taut=True)
+                                     c_hint=self.c_est, taut=True, contact=self.g_est)
                 self.est.push_control_point(t_c, np.asarray(c, float))
 
     def _publish(self, t: float) -> None:
         s = self.est.state(t)
         if s.valid and s.C is not None and np.all(np.isfinite(s.C)):
             self.c_est = np.asarray(s.C, float)
+            self.g_est = np.asarray(s.G, float) if s.G is not None else None
         self.bus.put(Keys.OBJECT_STATE, ObjectStateMsg(
             t_meas=t, q=_l(s.q), qd=_l(s.qd), G=_l(s.G), D=_l(s.D), C=_l(s.C),
             energy=float(s.energy), energy_osc=float(s.energy_osc),

@@ -343,6 +343,9 @@ class PlannerService(ServiceBase):
                 answer = _jsonable(self.gait.command(cmd, now, **args))
                 if self.flight is not None:
                     answer["flight"] = self.flight.status()
+            if cmd == "status" and self.gait is not None:  # how fresh the state acted on is
+                age = now - self.t_state
+                answer["state_age_s"] = age if math.isfinite(age) else None
         except (ValueError, TypeError) as e:
             answer = {"ok": False, "error": str(e)}
         (self.log.debug if cmd == "status" else self.log.info)("command %s -> %s", cmd, answer)

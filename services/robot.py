@@ -7,18 +7,21 @@ counted, it never reaches the backend; the staleness watchdog holds after `hold_
 without a fresh setpoint and finishes (land / stop) after `finish_after_s`; after finishing, the
 robot ignores setpoints until its service restarts.
 
-A backend other than `sim` (a real arm, e.g. `ur`) is connected with retries for up to
-`connect_timeout_s` (its controller may still be starting) and then moved to its start position
-with `prepare()` (a blocking move, up to `prepare_timeout_s`) before the first state is
-published: the gait starts from where the arm really is. Backend config keys, both optional.
+What the service does depends on what the robot type says about itself (firmware_bridge.robot
+capabilities), never on its name. A robot with hardware (a device emulator in SITL: a UR arm, a
+PX4 vehicle) is connected with retries for up to `connect_timeout_s` (its controller may still
+be starting) and then moved to its start position with `prepare()` (a blocking move, up to
+`prepare_timeout_s`) before the first state is published: the gait starts from where the robot
+really is. Backend config keys, both optional. A robot model without hardware (`sim`) starts
+where the layout puts it, and where it is persists across a restart of its service.
 
-A `px4` vehicle: the service forwards the vehicle's mocap pose (`rw/1/sensor/mocap/<robot_id>`)
-to the backend's `push_mocap` (vision fusion in EKF2: the position estimate, and so arming,
-depend on it), connects (in SITL to the sim service's emulator, whose connection string it
-reads from the run dir), and prepare()s: arm, take off, fly to the start, which for a cable
-robot is its slack formation point (planner.flight.slack_point). A setpoint of phase LAND (the
-planner's flight plan, after slackening) lands it: finish(). The vehicle fields of its state
-(thrust, attitude, armed, in air, battery, link, watchdog) go into RobotStateMsg.
+A robot that `wants_mocap` gets its mocap pose (`rw/1/sensor/mocap/<robot_id>`) forwarded to
+the backend's `push_mocap` (a PX4 vehicle: vision fusion in EKF2, on which its position
+estimate and so arming depend). A robot that `flies` prepare()s by arming, taking off and
+flying to the start, which for a cable robot is its slack formation point
+(planner.flight.slack_point); a setpoint of phase LAND (the planner's flight plan, after
+slackening) lands it: finish(). The vehicle fields of its state (thrust, attitude, armed, in
+air, battery, link, watchdog) go into RobotStateMsg.
 """
 
 from __future__ import annotations
@@ -31,7 +34,14 @@ from typing import Any
 
 import numpy as np
 
-from firmware_bridge.robot import Robot, RobotError, Setpoint, SetpointRejected, create_robot
+from firmware_bridge.robot import (
+    Robot,
+    RobotError,
+    Setpoint,
+    SetpointRejected,
+    create_robot,
+    robot_class,
+)
 from services.base import ServiceBase
 from services.messages import Keys, RobotStateMsg, SetpointMsg
 
@@ -44,6 +54,7 @@ class RobotService(ServiceBase):
         self.p = svc.params
         self.tick_hz = self.p.rate_hz
         self.robot_id = svc.robot_id
+        self.caps = robot_class(svc.robot_type)  # what the robot type says about itself
         self.loop = asyncio.new_event_loop()
         self._loop_thread = threading.Thread(target=self.loop.run_forever, daemon=True)
         self.robot: Robot | None = None
@@ -61,7 +72,7 @@ class RobotService(ServiceBase):
         cfg.setdefault("fence_min", self.p.fence_min)
         cfg.setdefault("fence_max", self.p.fence_max)
         cfg.setdefault("max_speed", self.p.max_speed)
-        if self.svc.robot_type == "sim":
+        if not self.caps.emulator:  # a robot model in this process: where it is persists
             cfg.setdefault("state_file", str(self.dep.run_dir / f"robot-{self.robot_id}.json"))
             if "initial_position" not in cfg:
                 from services.layout import initial_robot_positions
@@ -72,33 +83,19 @@ class RobotService(ServiceBase):
     def setup(self) -> None:
         self._loop_thread.start()
         cfg = self.backend_config()
-        if self.svc.robot_type == "px4":  # mocap first: connect() waits for a position estimate
+        if self.caps.wants_mocap:  # mocap first: connect() may wait for a position estimate
             self.bus.subscribe(Keys.mocap(self.robot_id), self._on_mocap)
-        if self.svc.robot_type == "sim":
+        if self.caps.emulator:  # hardware (or its emulator): reach it, move to the start
+            self._connect_and_prepare(cfg)
+        else:
             self.robot = create_robot(self.svc.robot_type, self.robot_id, cfg)
             self._call(self.robot.connect(), timeout=30.0)
-        else:
-            self._connect_and_prepare(cfg)
         self.bus.subscribe(Keys.setpoint(self.robot_id), self.enqueue)
 
     def _connect_and_prepare(self, cfg: dict[str, Any]) -> None:
         from services.layout import initial_robot_positions
 
         t_end = time.monotonic() + float(cfg.get("connect_timeout_s", 90.0))
-        if cfg.get("sitl_emulator") and self.svc.robot_type == "px4":
-            cfg["connection"] = self._px4_sitl_connection()
-            t_end = time.monotonic() + float(cfg.get("connect_timeout_s", 90.0))
-        elif cfg.get("sitl_emulator"):  # SITL: connect to the sim service's emulator, no other
-            from services.sim import UR_READY
-
-            ready = self.dep.run_dir / UR_READY
-            t_wait = time.monotonic() + 330.0
-            while not ready.is_file():
-                if time.monotonic() > t_wait:
-                    raise RobotError(f"{self.robot_id}: the sim service's UR emulator is not up "
-                                     f"({ready} missing); see the sim service's log")
-                time.sleep(0.5)
-            t_end = time.monotonic() + float(cfg.get("connect_timeout_s", 90.0))
         while True:
             self.robot = create_robot(self.svc.robot_type, self.robot_id, cfg)
             try:
@@ -110,7 +107,7 @@ class RobotService(ServiceBase):
                 self.log.info("controller not reachable yet (%s); retrying", e)
                 time.sleep(1.0)
         start = np.asarray(initial_robot_positions(self.dep)[self.robot_id], float)
-        if self.svc.robot_type == "px4":
+        if self.caps.flies:  # a vehicle on a cable flies to its slack formation point
             start = self._slack_start(start)
         self.log.info("moving to the start %s", np.round(start, 3).tolist())
         self._call(self.robot.prepare(Setpoint(position=start)),
@@ -120,26 +117,6 @@ class RobotService(ServiceBase):
             raise RobotError(f"{self.robot_id}: not ready after the move to the start "
                              f"(mode {st.mode})")
         self.log.info("at the start: %s", np.round(st.position, 3).tolist())
-
-    def _px4_sitl_connection(self) -> str:
-        """The MAVSDK connection string of this robot's emulator in the sim service (SITL)."""
-        import json
-
-        from services.sim import PX4_READY
-
-        ready = self.dep.run_dir / PX4_READY
-        t_wait = time.monotonic() + 120.0
-        while True:
-            try:
-                conn = json.loads(ready.read_text())["robots"][self.robot_id]
-                break
-            except (OSError, ValueError, KeyError):
-                if time.monotonic() > t_wait:
-                    raise RobotError(f"{self.robot_id}: the sim service's PX4 emulator is not "
-                                     f"up ({ready} missing or without it); see its log") from None
-                time.sleep(0.3)
-        self.log.info("SITL: PX4 emulator of %s on %s", self.robot_id, conn)
-        return str(conn)
 
     def _slack_start(self, start: np.ndarray) -> np.ndarray:
         """A cable vehicle's start: its slack formation point (the planner pre-tensions)."""
@@ -172,7 +149,7 @@ class RobotService(ServiceBase):
         if self.watchdog == "finished":
             self.count("after_finish")
             return
-        if msg.phase == "LAND" and self.svc.robot_type != "sim":
+        if msg.phase == "LAND" and self.caps.flies:
             self.log.info("planner: land")
             try:
                 self._call(self.robot.finish(), timeout=10.0)

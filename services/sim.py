@@ -1,25 +1,24 @@
-"""The sim service: the SITL world in real time. It steps `sim.world.World` (the 3D DAE at
-`rate_hz`) to the monotonic clock, drives C by the robots' measured states
-(`rw/1/robot/<id>/state` through planner.allocation.c_from_robots), publishes the ground truth
-on the sim-only key `rw/1/sim/truth` and emulated sensors on `rw/1/sensor/imu/object` and
-`rw/1/sensor/mocap/object` (the simulated sensor bridges).
+"""The sim service: the SITL world in real time, standing in for the hardware of a deployment.
 
-Robots of type `ur`: the sim service is their controller too. It starts one UR controller
-emulator per such robot (sim/ur_emulator, in its own process: ur_rtde's constructors hold the
-GIL) on the robot's `host`, with the robot's base pose, under the machine-wide lock of the UR
-standard ports (UR_LOCK). The robot service's `ur` backend reads the emulator's actual TCP over
-RTDE and publishes it as the robot state, so C follows the arm's measured TCP as for any robot;
-the object's force at C goes to the emulator's wrench input (actual_TCP_force).
+It steps `sim.world.World` (the 3D DAE at `rate_hz`) to the monotonic clock, drives C by the
+robots' measured motion (planner.allocation.c_from_robots, or the emulated vehicles' true
+attachment points) and publishes the ground truth on the sim-only key `rw/1/sim/truth`. It is
+added to a deployment by services/sitl.py, which points every hardware endpoint of the
+deployment at the emulators this service hosts, on loopback:
 
-Robots of type `px4`: the sim service hosts one PX4 emulator per such robot (sim/px4_emulator,
-threads of this process, on free loopback ports chosen per run; the MAVSDK connection strings
-go to the robot services through the run dir, PX4_READY). The vehicles are the physical
-robots of the world: C follows their true attachment points (vehicle + attachment_offset),
-and the object's load acts on them through the emulators' force hooks
-(sim.px4_emulator.coupling.ObjectLoad: cable tension along the actual cables, or the caging
-force). Their mocap poses go out on `rw/1/sensor/mocap/<robot_id>` (the robot service forwards
-them to EKF2 as vision). Vehicle parameters: the robot backend's `emulator` table
-(sim.px4_emulator.MultirotorParams fields).
+- robots whose type has a device emulator (`Robot.emulator`): `ur`: one UR controller
+  emulator per arm (sim/ur_emulator, its own process: ur_rtde's constructors hold the GIL) on
+  the arm's `host`, with its base pose; the object's force at C goes to its wrench input.
+  `px4`: one PX4 emulator per vehicle (sim/px4_emulator, threads of this process) sending to
+  the vehicle's MAVSDK `udpin://127.0.0.1:PORT`; the vehicles are the physical robots of the
+  world: C follows their true attachment points and the object's load acts on them
+  (sim.px4_emulator.coupling.ObjectLoad). The emulated physics of a type comes from the world
+  file (`emulators.<type>`).
+- the deployment's sensor services: an `imu` service reads the world's IMU node (the sensor
+  model sim.sensors.ImuModel, the node firmware's framing) on a socketcand CAN link at its
+  `options.port`; a `mocap` service reads the world's mocap system (sim/mocap_emulator.py) at
+  its `hostname`: the object's rigid body (sim.sensors.MocapModel) and every other listed body
+  (the vehicles) at the same capture time.
 """
 
 from __future__ import annotations
@@ -28,34 +27,20 @@ import contextlib
 import fcntl
 import json
 import math
-import socket
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from dynamics.kinematics import body_rotation, euler_rates_to_body
+from firmware_bridge.robot import robot_class
 from planner.cables import CableError
 from services.base import ServiceBase
-from services.messages import ImuMsg, Keys, MocapMsg, RobotStateMsg, SimTruthMsg
-from services.viz import _quat
+from services.messages import Keys, RobotStateMsg, SimTruthMsg
 from sim.ur_emulator.ports import UR_LOCK, take_ur_lock, ur_ports_busy
 from sim.world import World
 
-UR_READY = "ur-emulators.ready"  # in the run dir while this service's emulators are up
-PX4_READY = "px4-emulators.json"  # in the run dir: {"robots": {robot_id: connection}}
 PX4_FAULTS = "px4-faults.json"  # SITL fault injection: {robot_id: {"link": false}} cuts a radio
-
-
-def _free_udp_port() -> int:
-    """A free UDP port on 127.0.0.1 (the MAVSDK client listens there, the emulator sends to
-    it), so two runs or a test never collide."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-    finally:
-        s.close()
 
 
 def emulator_kwargs(backend: dict[str, Any]) -> dict[str, Any]:
@@ -71,13 +56,18 @@ def emulator_kwargs(backend: dict[str, Any]) -> dict[str, Any]:
             "base_rotation": tuple(float(v) for v in matrix_to_rotvec(base.rotation))}
 
 
+def loopback_udp_port(connection: str) -> int:
+    """The port of a MAVSDK `udpin://127.0.0.1:PORT` connection (a SITL deployment's)."""
+    head, _, port = connection.rpartition(":")
+    if not (head in ("udpin://127.0.0.1", "udp://127.0.0.1") and port.isdigit()):
+        raise RuntimeError(f"connection '{connection}' is not a loopback udpin:// endpoint: run "
+                           "the deployment through `rockwalk sitl`, which points it at the "
+                           "emulator")
+    return int(port)
+
+
 def _l(v) -> list[float]:
     return [float(x) for x in v]
-
-
-def _wxyz(R: np.ndarray) -> list[float]:
-    q = _quat(R)
-    return [float(q["w"]), float(q["x"]), float(q["y"]), float(q["z"])]
 
 
 class SimService(ServiceBase):
@@ -89,11 +79,10 @@ class SimService(ServiceBase):
         self.tick_hz = min(self.p.rate_hz, self.p.tick_hz)
         self.world: World | None = None
         self.robot_ids = [s.robot_id for s in dep.robots()]
-        self.robot_pos: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}
-        self.t_next = {"truth": 0.0, "imu": 0.0, "mocap": 0.0, "persist": 0.0}
-        self._prev_vd: tuple[float, np.ndarray] | None = None
-        self.rng = np.random.default_rng(self.p.seed)
-        self.emulators: dict[str, Any] = {}
+        self.robot_pos: dict[str, tuple[float, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._robots_new = False
+        self.t_next = {"truth": 0.0, "persist": 0.0}
+        self.emulators: dict[str, Any] = {}  # robot_id -> UR EmulatorProcess
         self._lock_file: Any = None
         self.t_wrench = 0.0
         self.t_ur_events = 0.0
@@ -101,16 +90,21 @@ class SimService(ServiceBase):
         self.px4: dict[str, Any] = {}  # robot_id -> Px4Emulator (this process's threads)
         self.px4_load: Any = None
         self.px4_accel: Any = None
-        self.t_px4_mocap = 0.0
         self.t_px4_faults = 0.0
         self._slackened: dict[str, bool] = {}
-        self._robots_new = False
+        self.imu_nodes: list[tuple[Any, Any, Any]] = []  # (ImuModel, NodeFirmware, server)
+        self.mocap: list[tuple[Any, Any]] = []  # (MocapFrames, MocapServer)
 
-    def _start_emulators(self) -> None:
+    def _emulated(self, kind: str) -> list:
+        """The robot services whose type's device emulator is `kind`."""
+        return [s for s in self.dep.robots() if robot_class(s.robot_type).emulator == kind]
+
+    # --- UR arms ---------------------------------------------------------------------------
+    def _start_ur(self) -> None:
         """One UR controller emulator per `ur` robot, under the UR ports lock."""
         from sim.ur_emulator.process import EmulatorProcess
 
-        urs = [s for s in self.dep.robots() if s.robot_type == "ur"]
+        urs = self._emulated("ur")
         if not urs:
             return
         self._lock_file = open(UR_LOCK, "w")  # noqa: SIM115 - released in teardown
@@ -126,12 +120,6 @@ class SimService(ServiceBase):
             self.emulators[svc.robot_id] = emu
             self.log.info("UR controller emulator for %s on %s (%s, base %s)", svc.robot_id,
                           kw["host"], kw["model"], kw["base_position"])
-        # the robot services connect only to our emulators (not to another run's)
-        self.ready_file.write_text(json.dumps({"robots": list(self.emulators)}))
-
-    @property
-    def ready_file(self):
-        return self.dep.run_dir / UR_READY
 
     def _push_wrench(self, t: float) -> None:
         """The object's force on each UR arm's TCP (world frame) to its emulator, 20 Hz."""
@@ -175,20 +163,22 @@ class SimService(ServiceBase):
                 self.log.warning("%d protective-stop report(s) of %s in %s", len(reports), rid,
                                  out)
 
+    # --- PX4 vehicles ----------------------------------------------------------------------
     def _start_px4(self, tm) -> None:
-        """One PX4 emulator per `px4` robot, on the ground below its start, coupled to the
-        object through ObjectLoad force hooks; connection strings to PX4_READY."""
+        """One PX4 emulator per `px4` robot, on the ground below its start, sending to the
+        robot's MAVSDK port, coupled to the object through ObjectLoad force hooks."""
         from services.layout import initial_robot_positions
         from sim.px4_emulator import MultirotorParams, Px4Emulator
         from sim.px4_emulator.coupling import AccelerationFilter, Attachment, ObjectLoad
 
-        svcs = {s.robot_id: s for s in self.dep.robots() if s.robot_type == "px4"}
+        svcs = {s.robot_id: s for s in self._emulated("px4")}
         if not svcs:
             return
         if set(svcs) != set(self.robot_ids):
             raise RuntimeError("px4 robots in a mixed team are not supported by the SITL world "
                                f"yet: {sorted(svcs)} of {self.robot_ids}")
         starts = initial_robot_positions(self.dep)
+        vehicle = dict(self.p.emulators.get("px4", {}))
         atts = []
         for r in tm.robots:
             off = np.asarray(svcs[r.id].params.backend.get("attachment_offset", [0, 0, 0]), float)
@@ -197,34 +187,24 @@ class SimService(ServiceBase):
             atts.append(Attachment(r.attachment, off, r.cable_length))
         self.px4_load = ObjectLoad(atts)
         self.px4_accel = AccelerationFilter(len(atts))
-        conns = {}
         for i, r in enumerate(tm.robots):
             be = dict(svcs[r.id].params.backend)
+            port = loopback_udp_port(str(be.get("connection", "")))
             ground = np.asarray(starts[r.id], float) - atts[i].offset
             if r.attachment == "caging":  # beside the object, not under it: 1 m behind
                 ground = np.asarray(starts[r.id], float) + np.array([0.0, -1.0, 0.0])
             ground[2] = 0.0
-            port = _free_udp_port()
             emu = Px4Emulator(port, sysid=1 + i, gps=False, position=ground,
-                              params=MultirotorParams(**dict(be.get("emulator", {}))),
-                              px4_params=dict(be.get("px4_params", {})),
+                              params=MultirotorParams(**vehicle),
                               log=lambda m, rid=r.id: self.log.info("[px4 %s] %s", rid, m))
             emu.set_force_hook(self.px4_load.hook(i))
             self.px4[r.id] = emu.start()
-            conns[r.id] = f"udpin://127.0.0.1:{port}"
-            self.log.info("PX4 emulator for %s: %s, on the ground at %s", r.id, conns[r.id],
-                          np.round(ground, 3).tolist())
-        tmp = self.px4_ready_file.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"robots": conns}))
-        tmp.replace(self.px4_ready_file)
-
-    @property
-    def px4_ready_file(self):
-        return self.dep.run_dir / PX4_READY
+            self.log.info("PX4 emulator for %s: to udp 127.0.0.1:%d, on the ground at %s",
+                          r.id, port, np.round(ground, 3).tolist())
 
     def _step_px4(self, t: float) -> None:
         """Couple the vehicles and the object: hooks, C from the true attachment points, the
-        load from the world's force at C; the vehicles' mocap poses at mocap_hz."""
+        load from the world's force at C; the vehicles' poses to the mocap system."""
         if not self.px4:
             return
         self._px4_faults(t)
@@ -235,12 +215,9 @@ class SimService(ServiceBase):
         except CableError as e:  # e.g. the vehicles farther apart than their cables reach
             self.count("coupling_errors")
             self.log.warning("vehicle-object coupling: %s", e)
-        if t >= self.t_px4_mocap:
-            self.t_px4_mocap = t + 1.0 / self.p.mocap_hz
+        for frames, _ in self.mocap:
             for r, s in zip(self.robot_ids, snaps, strict=True):
-                self.bus.put(Keys.mocap(r), MocapMsg(t_meas=float(s["t"]), body=r,
-                                                     position=_l(s["position"]),
-                                                     quat=_l(s["quaternion"])))
+                frames.track(r, float(s["t"]), s["position"], s["quaternion"])
 
     def _on_px4_setpoint(self, key: str, msg) -> None:
         """A vehicle told to slacken its cable pays it out: the cable goes slack at once (the
@@ -292,6 +269,72 @@ class SimService(ServiceBase):
         gh = tr["C"] - tr["G"]
         load.update(tr["C"], F, gh / np.linalg.norm(gh), vp, dt=1.0 / self.tick_hz)
 
+    # --- sensors ---------------------------------------------------------------------------
+    def _specs(self):
+        from sim.sensors import ImuSpec, MocapSpec
+
+        imu, mocap = ImuSpec(**self.p.imu), MocapSpec(**self.p.mocap)
+        if self.p.sensors == "ideal":
+            imu, mocap = imu.noise_free(), mocap.noise_free()
+        return imu, mocap
+
+    def _start_sensors(self, obj) -> None:
+        """The world's IMU node on CAN for every `imu` service, its mocap system for every
+        `mocap` service, at the endpoints the SITL deployment gave those services."""
+        from firmware_bridge.can_codec import ImuCodec
+        from firmware_bridge.can_transport import SocketcandServer
+        from sim.imu_node_emulator import EmulatorConfig, NodeFirmware
+        from sim.mocap_emulator import MocapFrames, MocapServer
+        from sim.sensors import ImuModel, MocapModel
+
+        imu_spec, mocap_spec = self._specs()
+        t0 = self.world.t
+        for k, s in enumerate(x for x in self.dep.services.values() if x.kind == "imu"):
+            opts = dict(s.params.options)
+            if s.params.interface != "socketcand" or "port" not in opts:
+                raise RuntimeError(f"services.{s.name}: the world's IMU node speaks socketcand "
+                                   "on loopback; run the deployment through `rockwalk sitl`")
+            server = SocketcandServer(host=str(opts.get("host", "127.0.0.1")),
+                                      port=int(opts["port"]), channel=s.params.channel)
+            node = NodeFirmware(ImuCodec(), EmulatorConfig(object=obj.name,
+                                                           node_id=s.params.node_id,
+                                                           rate_hz=imu_spec.rate))
+            node.t_boot = t0 - 0.05  # the node booted just before the world started
+            model = ImuModel(obj, imu_spec, seed=self.p.seed + k, t0=t0)
+            self.imu_nodes.append((model, node, server))
+            self.log.info("IMU node %d of %s on socketcand %s:%d (%s, %.0f Hz)",
+                          s.params.node_id, s.name, server.host, server.port,
+                          s.params.channel, imu_spec.rate)
+        for k, s in enumerate(x for x in self.dep.services.values() if x.kind == "mocap"):
+            host, _, port = str(s.params.hostname).rpartition(":")
+            if s.params.system != "sitl" or not port.isdigit():
+                raise RuntimeError(f"services.{s.name}: the world's mocap system is `sitl` at "
+                                   "HOST:PORT; run the deployment through `rockwalk sitl`")
+            spec = mocap_spec
+            if s.params.latency_s > 0:  # the system delivers as late as its bridge expects
+                spec = replace(spec, latency=float(s.params.latency_s))
+            model = MocapModel(obj, spec, seed=self.p.seed + 100 + k, t0=t0)
+            frames = MocapFrames(model, spec.body, list(s.params.bodies) or [spec.body])
+            server = MocapServer(host or "127.0.0.1", int(port))
+            self.mocap.append((frames, server))
+            self.log.info("mocap system of %s on %s:%d: bodies %s at %.0f Hz", s.name,
+                          server.host, server.port, frames.bodies, spec.rate)
+
+    def _sense(self, t: float) -> None:
+        """What the emulated sensors deliver by world time t, onto their links."""
+        y = self.world.y
+        for model, node, server in self.imu_nodes:
+            for smp in model.sample(t, y):
+                _, frames = node.pack(smp, 25.0)
+                for arb, data in frames:
+                    if not server.send(arb, data):
+                        self.count("imu_frames_untaken")
+        for frames, server in self.mocap:
+            for n, _, bodies in frames.sample(t, y):
+                if not server.send(n, bodies):
+                    self.count("mocap_frames_untaken")
+
+    # --- lifecycle -------------------------------------------------------------------------
     def _stop_all(self, emulators: dict[str, Any], what: str) -> None:
         """Stop every emulator of a kind, the others even if one fails."""
         for emu in emulators.values():
@@ -303,12 +346,15 @@ class SimService(ServiceBase):
 
     def teardown(self) -> None:
         self._stop_all(self.px4, "PX4")
-        self.px4_ready_file.unlink(missing_ok=True)
+        for _, _, server in self.imu_nodes:
+            with contextlib.suppress(Exception):
+                server.close()
+        for _, server in self.mocap:
+            with contextlib.suppress(Exception):
+                server.close()
         with contextlib.suppress(Exception):  # the reports must not block the shutdown
             self._poll_ur_events(0.0, final=True)
         self._stop_all(self.emulators, "UR")
-        if self._lock_file is not None:
-            self.ready_file.unlink(missing_ok=True)
         if self._lock_file is not None:
             fcntl.flock(self._lock_file, fcntl.LOCK_UN)
             self._lock_file.close()
@@ -318,13 +364,10 @@ class SimService(ServiceBase):
         from planner.allocation import c_from_robots
         from services.layout import q_start, team
 
-        self._start_emulators()
+        self._start_ur()
         obj = self.dep.load_object()
         tm = team(self.dep)
-        order = [r.id for r in tm.robots]
-        self.robot_ids = order
-
-        self._start_px4(tm)
+        self.robot_ids = [r.id for r in tm.robots]
 
         def c_of(positions: list[np.ndarray], c: np.ndarray, g: np.ndarray) -> np.ndarray:
             """C for the robots' attachment points and the object's C and contact point G (a
@@ -347,15 +390,9 @@ class SimService(ServiceBase):
                            c_spin=c_spin, t0=time.monotonic(),
                            fall_nutation=math.radians(self.p.fall_nutation_deg))
         self._resume()
-        self.imu_model = self.mocap_model = None
-        if self.p.sensors == "models":
-            from sim.sensors import ImuModel, ImuSpec, MocapModel, MocapSpec
-
-            t0 = self.world.t
-            self.imu_model = ImuModel(obj, ImuSpec(**self.p.imu), seed=self.p.seed, t0=t0)
-            self.mocap_model = MocapModel(obj, MocapSpec(**self.p.mocap), seed=self.p.seed,
-                                          t0=t0)
-        for rid in order:
+        self._start_px4(tm)
+        self._start_sensors(obj)
+        for rid in self.robot_ids:
             if rid not in self.px4:  # a px4 vehicle's truth drives the world instead
                 self.bus.subscribe(Keys.robot_state(rid), self.enqueue)
             else:  # its setpoints only for the slackening (see _on_px4_setpoint)
@@ -422,6 +459,7 @@ class SimService(ServiceBase):
         t = w.t
         self._push_wrench(t)
         self._poll_ur_events(t)
+        self._sense(t)
         if t >= self.t_next["truth"]:
             self.t_next["truth"] = t + 1.0 / self.p.truth_hz
             tr = w.truth()
@@ -432,40 +470,6 @@ class SimService(ServiceBase):
                 t_pub=time.monotonic(), contact_path_m=tr["contact_path_m"],
                 rim_arc_m=tr["rim_arc_m"], constraint_residual_max=tr["constraint_residual_max"],
                 velocity_residual_max=tr["velocity_residual_max"], slide_m=tr["slide_m"]))
-        if self.imu_model is not None:  # sensor models: their own rates, noise and latency
-            y = w.y
-            for smp in self.imu_model.sample(t, y):
-                self.bus.put(Keys.imu("object"), ImuMsg(
-                    t_meas=float(smp.t), sensor_id="object", quat=_l(smp.quat),
-                    gyro=_l(smp.gyro), accel=_l(smp.accel)))
-            for pose in self.mocap_model.sample(t, y):
-                self.bus.put(Keys.mocap(pose.body), MocapMsg(
-                    t_meas=float(pose.t), body=pose.body, position=_l(pose.position),
-                    quat=_l(pose.quat)))
-            return
-        if t >= self.t_next["mocap"]:
-            self.t_next["mocap"] = t + 1.0 / self.p.mocap_hz
-            q = w.y[:5]
-            tr = w.truth()
-            self.bus.put(Keys.mocap("object"), MocapMsg(
-                t_meas=t, body="object", position=_l(tr["D"]), quat=_wxyz(body_rotation(q))))
         if t >= self.t_next["persist"]:
             self.t_next["persist"] = t + 0.05
             self._persist()
-        if t >= self.t_next["imu"]:
-            self.t_next["imu"] = t + 1.0 / self.p.imu_hz
-            self.bus.put(Keys.imu("object"), self._imu(t))
-
-    def _imu(self, t: float) -> ImuMsg:
-        """Noise-free IMU at the disk centre D: orientation, body rates, specific force."""
-        w = self.world
-        q, qd = w.y[:5], w.y[5:]
-        R = body_rotation(q)
-        gyro = euler_rates_to_body(q, qd[2:5])
-        vd = np.array([qd[0], qd[1], 0.0])
-        acc = np.zeros(3)
-        if self._prev_vd is not None and t > self._prev_vd[0]:
-            acc = (vd - self._prev_vd[1]) / (t - self._prev_vd[0])
-        self._prev_vd = (t, vd)
-        f = R.T @ (acc + np.array([0.0, 0.0, w.obj.g]))
-        return ImuMsg(t_meas=t, sensor_id="object", quat=_wxyz(R), gyro=_l(gyro), accel=_l(f))

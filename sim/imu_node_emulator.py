@@ -126,27 +126,13 @@ def truth_stream(obj: ObjectModel, cfg: EmulatorConfig) -> Iterator[tuple[float,
             yield t, traj[k].copy()
 
 
-class _IdealImu:
-    """Exact samples of the truth at the node rate (no noise, no latency)."""
-
-    def __init__(self, obj: ObjectModel, rate: float) -> None:
-        from sim.sensors import ImuModel, ImuSpec
-
-        self._m = ImuModel(obj, ImuSpec(rate=rate, latency=0.0, latency_jitter=0.0,
-                                        gyro_noise=0.0, gyro_bias=0.0, gyro_bias_walk=0.0,
-                                        accel_noise=0.0, accel_bias=0.0, tilt_error=0.0,
-                                        yaw_error=0.0, quat_noise=0.0, yaw_offset=0.0))
-
-    def sample(self, t: float, y: np.ndarray) -> list:
-        return self._m.sample(t, y)
-
-
 def make_sensor(obj: ObjectModel, cfg: EmulatorConfig) -> Any:
-    """The BNO055-class sensor model (sim.sensors.ImuModel) at the node rate."""
-    if cfg.ideal_sensor:
-        return _IdealImu(obj, cfg.rate_hz)
+    """The BNO055-class sensor model (sim.sensors.ImuModel) at the node rate; `ideal_sensor`:
+    exact samples of the truth (no noise, no latency, the reference frame's yaw 0)."""
     from sim.sensors import ImuModel, ImuSpec
 
+    if cfg.ideal_sensor:
+        return ImuModel(obj, ImuSpec(rate=cfg.rate_hz, yaw_offset=0.0).noise_free())
     return ImuModel(obj, ImuSpec(rate=cfg.rate_hz), seed=cfg.seed)
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -90,6 +90,13 @@ class ImuSpec:
     yaw_offset: float = 0.3                        # yaw of the IMU's reference frame in {s}, rad
     mount: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # R_bi (w, x, y, z)
     lever: tuple[float, float, float] = (0.0, 0.0, 0.25)  # IMU position in the body frame, m
+
+    def noise_free(self) -> ImuSpec:
+        """The same node without noise, bias, orientation error or latency (its rate, mount
+        and reference yaw kept)."""
+        return replace(self, latency=0.0, latency_jitter=0.0, gyro_noise=0.0, gyro_bias=0.0,
+                       gyro_bias_walk=0.0, accel_noise=0.0, accel_bias=0.0, tilt_error=0.0,
+                       yaw_error=0.0, quat_noise=0.0)
 
 
 class ImuModel:
@@ -170,6 +177,11 @@ class MocapSpec:
     body: str = "object"
     rotation: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # R_bm (w, x, y, z)
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # marker origin in the body frame
+
+    def noise_free(self) -> MocapSpec:
+        """The same system without noise, lost frames, dropouts, jumps or latency."""
+        return replace(self, latency=0.0, latency_jitter=0.0, pos_noise=0.0, rot_noise=0.0,
+                       frame_loss=0.0, dropouts=[], jump_prob=0.0)
 
 
 class MocapModel:

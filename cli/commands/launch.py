@@ -7,7 +7,8 @@ from cli.common import CliError
 
 def register(sub) -> None:
     p = sub.add_parser("launch", help="run a deployment's services, supervised, one log stream")
-    p.add_argument("config", help="deployment TOML file (see services/configs/)")
+    p.add_argument("config", help="deployment TOML file (docker/config/field-*.toml; a SITL one "
+                                  "from `rockwalk sitl --print-config`)")
     p.add_argument("--router", help="override the router endpoint, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--run-dir", help="directory for the log and sim robot state (default .)")
     p.add_argument("--only", nargs="+", metavar="NAME", help="start only these services")

@@ -1,6 +1,8 @@
-"""`rockwalk sitl --setting S [--robot-type sim] --duration SECONDS --out DIR`: the whole system
-as separate processes over a real zenoh router: launch the SITL deployment of S, start the
-gait, walk, stop, and write DIR/run.mcap, DIR/report.json, DIR/report.md and the plots."""
+"""`rockwalk sitl [--setting S | --config FILE] --duration SECONDS --out DIR`: the whole system
+as separate processes over a real zenoh router, on the deployment file the field runs, with the
+world standing in for its hardware (services/sitl.py: every substitution is printed and goes
+into the report). Launch, start the gait, walk, stop, and write DIR/run.mcap, DIR/report.json,
+DIR/report.md and the plots."""
 
 from __future__ import annotations
 
@@ -12,55 +14,84 @@ from pathlib import Path
 
 from cli.common import CliError, add_json_flag, emit
 
-CONFIGS = Path(__file__).resolve().parent.parent.parent / "services" / "configs"
-# the robots a setting is made for: `--robot-type auto` flies or drives these (through their
-# device emulators, the <setting>-<type> deployment); `sim` is the emulator-free robot
-HARDWARE = {"single-arm-caging": "ur", "dual-arm-cable": "ur",
-            "single-quad-caging": "px4", "dual-quad-cable": "px4"}
+ROBOT_TYPES = ("as-configured", "sim")
+ESTIMATORS = ("as-configured", "filter", "truth")
 
 
 def register(sub) -> None:
-    p = sub.add_parser("sitl", help="run a SITL walk end to end and report it")
-    p.add_argument("--setting", default="single-arm-caging",
-                   help="single-arm-caging (default), single-quad-caging, dual-arm-cable, "
-                        "dual-quad-cable, or a deployment TOML file")
-    p.add_argument("--robot-type", default="auto",
-                   help="auto (default: the setting's own robots, ur for the arm settings and "
-                        "px4 for the quadrotor settings; a TOML file as it is written), sim "
-                        "(the emulator-free robot), ur (UR10 arms through ur_rtde against the "
-                        "UR controller emulator) or px4 (quadrotors through MAVSDK against the "
-                        "PX4 emulator); ur/px4 use the setting's <setting>-<type> deployment")
-    p.add_argument("--duration", type=float, default=90.0,
-                   help="seconds of walking after the start command (default 90)")
-    p.add_argument("--out", default="runs/sitl", help="run directory (default runs/sitl)")
+    from services.sitl import SETTINGS
+
+    p = sub.add_parser("sitl", help="run a SITL walk of a deployment end to end and report it")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--setting", default="dual-quad-cable", choices=SETTINGS,
+                     help="run the setting's field deployment, docker/config/field-SETTING.toml "
+                          "(default: %(default)s, what `make sitl` runs)")
+    src.add_argument("--config", metavar="FILE",
+                     help="run this deployment file instead (its world: the world file of its "
+                          "[deployment].setting, or --world)")
+    p.add_argument("--world", metavar="FILE",
+                   help="the world file (default: sim/worlds/SETTING.toml)")
+    p.add_argument("--robot-type", default="as-configured", choices=ROBOT_TYPES,
+                   help="as-configured (default: the deployment's own robots through their "
+                        "device emulators) or sim (every robot the emulator-free robot model)")
+    p.add_argument("--estimator", default="as-configured", choices=ESTIMATORS,
+                   help="as-configured (default), filter, or truth (the world's ground truth "
+                        "passed through instead of the filter)")
+    p.add_argument("--duration", type=float, default=90.0, metavar="SEC",
+                   help="seconds of walking after the start command (default: %(default)s)")
+    p.add_argument("--out", default="runs/sitl", metavar="DIR",
+                   help="run directory (default: %(default)s)")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the SITL deployment (TOML, the substitutions as comments) and "
+                        "exit without running")
     p.add_argument("--verbose", action="store_true", help="also print the services' log")
     add_json_flag(p)
     p.set_defaults(func=run)
 
 
 def config_for(setting: str) -> Path:
+    """The deployment file of a setting name, or the path given."""
+    from services.sitl import SETTINGS, field_file
+
     p = Path(setting)
     if p.suffix == ".toml":
         if not p.is_file():
             raise CliError(f"deployment file {p} does not exist")
         return p
-    p = CONFIGS / f"{setting}.toml"
+    if setting not in SETTINGS:
+        raise CliError(f"unknown setting '{setting}'; one of {', '.join(SETTINGS)}")
+    p = field_file(setting)
     if not p.is_file():
-        have = ", ".join(sorted(f.stem for f in CONFIGS.glob("*.toml")))
-        raise CliError(f"no SITL config for setting '{setting}'; have: {have}")
+        raise CliError(f"the {setting} deployment {p} does not exist")
     return p
 
 
-def deployment_for(setting: str, robot_type: str | None) -> tuple[Path, str | None]:
-    """The deployment file a SITL run of `setting` starts from, and the robot type to give
-    every robot (None: as the file says). `auto`: the setting's own robots (HARDWARE)."""
+def sitl_config(setting: str, robot_type: str | None = None, estimator: str | None = None,
+                world: str | None = None, ports=None) -> tuple[str, list, Path]:
+    """The SITL deployment (TOML text) of a setting or deployment file, its substitutions and
+    the source file."""
+    import tomli_w
+
+    from services.sitl import FreePorts, SitlError, Substitution, load_toml, sitl_deployment
+    from services.sitl import world_file as default_world
+
     src = config_for(setting)
-    if robot_type == "auto":
-        robot_type = HARDWARE.get(src.stem) if src.parent == CONFIGS else None
-    variant = CONFIGS / f"{src.stem}-{robot_type}.toml"
-    if robot_type and robot_type != "sim" and src.parent == CONFIGS and variant.is_file():
-        src = variant  # the setting's deployment for this robot type (host, base pose, tcp)
-    return src, robot_type
+    try:
+        raw = load_toml(src, "deployment file")
+        setting_name = str(raw.get("deployment", {}).get("setting", ""))
+        wpath = Path(world) if world else default_world(setting_name)
+        wraw = load_toml(wpath, "world file")
+        out, subs = sitl_deployment(raw, wraw, ports or FreePorts(),
+                                    robot_type if robot_type == "sim" else None)
+    except SitlError as e:
+        raise CliError(f"{src}: {e}") from None
+    if estimator in ("filter", "truth"):
+        for name, s in out.get("services", {}).items():
+            if s.get("kind") == "estimator" and s.get("backend", "filter") != estimator:
+                subs.append(Substitution(f"services.{name}.backend", s.get("backend", "filter"),
+                                         estimator, f"--estimator {estimator}"))
+                s["backend"] = estimator
+    return tomli_w.dumps(out), subs, src
 
 
 class Tee:
@@ -83,6 +114,8 @@ class Tee:
 
 
 def wait_planner(session, timeout: float) -> dict:
+    """Until the planner answers and acts on fresh object states (the estimator is up and its
+    states arrive in time)."""
     from services.bus import call
     from services.messages import Keys
 
@@ -91,9 +124,11 @@ def wait_planner(session, timeout: float) -> dict:
     while time.monotonic() < deadline:
         try:
             ans = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
-            if ans.get("ok"):
+            age = ans.get("state_age_s")
+            if ans.get("ok") and age is not None and age < 0.5:
                 return ans
-            last = ans.get("error", str(ans))
+            last = ans.get("error") or ("no fresh object state (the last acted on "
+                                        f"{age if age is not None else 'never'} s ago)")
         except (TimeoutError, RuntimeError) as e:
             last = str(e)
         time.sleep(0.3)
@@ -154,28 +189,29 @@ def wait_robots_ok(session, ids: list[str], timeout: float, settle: float = 1.0)
 
 def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
              verbose: bool = False, kill: list[tuple[float, str]] | None = None,
-             progress_cb=None) -> dict:
-    """Run one SITL walk; returns the report (also written to out/). `kill`: (seconds after
-    the start command, service) pairs to SIGKILL mid-run (fault injection)."""
+             progress_cb=None, estimator: str | None = None, world: str | None = None,
+             on_substitutions=None) -> dict:
+    """Run one SITL walk of a setting's deployment (or a deployment file); returns the report
+    (also written to out/). robot_type "sim": every robot the emulator-free model. `kill`:
+    (seconds after the start command, service) pairs to SIGKILL mid-run (fault injection)."""
+    from firmware_bridge.robot import robot_class
     from services.bus import BusConfig, call, open_session
-    from services.config import ConfigError, load_deployment, with_robot_type
-    from services.launcher import Launcher, free_port
+    from services.config import ConfigError, load_deployment
+    from services.launcher import Launcher
     from services.messages import Keys
 
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("run*.mcap"):
         old.unlink()
-    for old in [*out.glob("run.[0-9][0-9][0-9].mcap"), *out.glob("robot-*.json"),
-                *out.glob("sim-world.json"), *out.glob("ur-emulators.ready"),
-                *out.glob("px4-emulators.json"), *out.glob("px4-faults.json")]:
+    for old in [*out.glob("robot-*.json"), *out.glob("sim-world.json"),
+                *out.glob("px4-faults.json")]:
         old.unlink()
-    src, robot_type = deployment_for(setting, robot_type)
-    text = src.read_text()
-    if robot_type:
-        text = with_robot_type(text, robot_type)
+    text, subs, src = sitl_config(setting, robot_type, estimator, world)
+    if on_substitutions is not None:
+        on_substitutions(subs)
     cfg = out / "deployment.toml"
-    cfg.write_text(text)
-    router = f"tcp/127.0.0.1:{free_port()}"
+    cfg.write_text(_commented(text, subs, src))
+    router = next(s.now for s in subs if s.key == "bus.router")
     env = {"RW_ROUTER": router, "RW_RUN_DIR": str(out.resolve())}
     os.environ.update(env)
     try:
@@ -187,18 +223,18 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     launcher = Launcher(cfg, dep, out=tee, env=env)
     answers: dict = {}
     t_start = time.monotonic()
+    caps = {s.robot_id: robot_class(s.robot_type) for s in dep.robots()}
     try:
         launcher.start()
         session = open_session(BusConfig(mode="client", connect=[router]), timeout=20.0)
         try:
             wait_planner(session, 90.0)
-            arms = [s.name for s in dep.services.values()
-                    if s.kind == "robot" and s.robot_type != "sim"]
-            if arms:  # real-arm backends move to the start first (prepare)
-                wait_robots(session, arms, 180.0)
+            hardware = [s.name for s in dep.robots() if caps[s.robot_id].emulator]
+            if hardware:  # robots with hardware move to the start first (prepare)
+                wait_robots(session, hardware, 180.0)
                 wait_robots_ok(session, [s.robot_id for s in dep.robots()
-                                         if s.robot_type != "sim"], 30.0)
-            flying = any(s.robot_type == "px4" for s in dep.robots())
+                                         if caps[s.robot_id].emulator], 30.0)
+            flying = any(c.flies for c in caps.values())
             answers["start"] = call(session, Keys.ctl("planner", "start"), {})
             if not answers["start"].get("ok"):
                 raise CliError(f"the planner refused start: {answers['start']}")
@@ -221,7 +257,7 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                     if st.get("phase") in ("IDLE", "ABORT"):
                         break
                     time.sleep(0.5)
-                if flying:  # px4: slacken the cables and land (planner.flight), then disarm
+                if flying:  # slacken the cables and land (planner.flight), then disarm
                     for _ in range(60):
                         st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
                         if (st.get("flight") or {}).get("phase") == "DONE":
@@ -245,13 +281,15 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     figs = plots(log, out)
     rep["plots"] = [Path(f).name for f in figs]
     rep["setting"] = dep.deployment.setting
+    rep["deployment"] = str(src)
     rep["robot_type"] = robot_type or "as configured"
+    rep["substitutions"] = [s.as_dict() for s in subs]
     for s in dep.robots():
         rb = rep["robots"].setdefault(s.robot_id, {})
         rb["type"] = s.robot_type
-        if s.robot_type == "ur":
-            rb["model"] = str(s.params.backend.get("model", "ur10"))
-            rb["host"] = str(s.params.backend.get("host", "127.0.0.1"))
+        if caps[s.robot_id].fixed_base:
+            rb["model"] = str(s.params.backend.get("model", ""))
+            rb["host"] = str(s.params.backend.get("host", ""))
     rep["wall_s"] = time.monotonic() - t_start
     rep["restarts"] = {p.name: p.restarts for p in launcher.procs}
     rep["commands"] = {k: v for k, v in answers.items() if k != "status"}
@@ -260,14 +298,22 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     return rep
 
 
+def _commented(text: str, subs: list, src: Path) -> str:
+    """The SITL deployment with a header: where it comes from and what SITL changed."""
+    head = [f"# The SITL deployment of {src}: that file with these substitutions", "#"]
+    head += [f"#   {s.line()}" for s in subs]
+    return "\n".join(head) + "\n\n" + text
+
+
 def _check_ur_ports(dep) -> None:
     """A clear error before launching if the UR emulators could not get their ports."""
     import fcntl
 
+    from firmware_bridge.robot import robot_class
     from sim.ur_emulator.ports import UR_LOCK, take_ur_lock, ur_ports_busy
 
     hosts = [str(s.params.backend.get("host", "127.0.0.1")) for s in dep.robots()
-             if s.robot_type == "ur"]
+             if robot_class(s.robot_type).emulator == "ur"]
     if not hosts:
         return
     with open(UR_LOCK, "w") as f:
@@ -293,15 +339,30 @@ def run(args) -> int:
     from analysis.report import KEYS
     from cli.common import progress
 
+    source = args.config or args.setting
+    robot_type = None if args.robot_type == "as-configured" else args.robot_type
+    estimator = None if args.estimator == "as-configured" else args.estimator
+    if args.print_config:
+        text, subs, src = sitl_config(source, robot_type, estimator, args.world)
+        sys.stdout.write(_commented(text, subs, src))
+        return 0
     if not args.duration > 0:
         raise CliError("--duration must be > 0 s")
     out = Path(args.out)
+
+    def show(subs: list) -> None:
+        if not args.json:
+            sys.stderr.write("SITL substitutions (the world for the hardware):\n")
+            for s in subs:
+                sys.stderr.write(f"  {s.line()}\n")
+
     with progress(not args.json) as bar:
-        task = bar.add_task(f"sitl {args.setting}", total=1.0)
-        rep = run_sitl(args.setting, args.robot_type, args.duration, out, args.verbose,
-                       progress_cb=lambda f: bar.update(task, completed=f))
+        task = bar.add_task(f"sitl {source}", total=1.0)
+        rep = run_sitl(source, robot_type, args.duration, out, args.verbose,
+                       progress_cb=lambda f: bar.update(task, completed=f),
+                       estimator=estimator, world=args.world, on_substitutions=show)
     emit({k: rep[k] for k in KEYS} | {"report": str(out / "report.md")}, args.json,
-         title=f"sitl {args.setting}")
+         title=f"sitl {source}")
     if not args.json:
         print(f"report: {out / 'report.md'} (json: {out / 'report.json'}, log: {out / 'run.mcap'})")
     return 0

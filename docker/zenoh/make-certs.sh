@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # Make a site CA and one certificate per service for zenoh mutual TLS.
 # The certificate's common name is the service's identity in the router's access control
-# (services/acl.py): planner, estimator, logger, mocap, imu, quad1, quad2, arm1, arm2, operator.
+# (services/acl.py): planner, estimator, logger, mocap, imu, quad0, quad1, arm0, arm1, operator.
 # usage: docker/zenoh/make-certs.sh OUT_DIR [ROUTER_HOSTNAME] [NAMES...]
 set -euo pipefail
 out=${1:?usage: make-certs.sh OUT_DIR [ROUTER_HOSTNAME] [NAMES...]}
 host=${2:-router.rockwalk.local}
 shift $(( $# >= 2 ? 2 : $# ))
 names=("$@")
-[ ${#names[@]} -gt 0 ] || names=(planner estimator logger mocap imu quad1 quad2 arm1 arm2 operator)
+[ ${#names[@]} -gt 0 ] || names=(planner estimator logger mocap imu quad0 quad1 arm0 arm1 operator)
 mkdir -p "$out"
 cd "$out"
 days=825

@@ -78,6 +78,17 @@ class Px4Robot(Robot):
     hold_brake_s, yaw_deg, px4_params, connect_timeout_s, health_timeout_s. Feed the mocap with
     push_mocap() (indoors the position estimate, and so arming, depends on it)."""
 
+    flies = True
+    wants_mocap = True
+    emulator = "px4"
+
+    @classmethod
+    def sitl_endpoint(cls, config: Mapping[str, Any], index: int, ports: Any
+                      ) -> dict[str, Any]:
+        """SITL: MAVSDK listens on a free loopback UDP port, where the PX4 emulator sends."""
+        del config, index
+        return {"connection": f"udpin://127.0.0.1:{ports('udp')}"}
+
     def __init__(self, robot_id: str, config: Mapping[str, Any]) -> None:
         super().__init__(robot_id, config)
         c = self.config

@@ -155,6 +155,17 @@ def _vec(x: Any, n: int, name: str) -> np.ndarray:
 class URRobot(Robot):
     """A UR arm holding C (caging) or a cable anchor, through ur_rtde."""
 
+    fixed_base = True
+    emulator = "ur"
+
+    @classmethod
+    def sitl_endpoint(cls, config: Mapping[str, Any], index: int, ports: Any
+                      ) -> dict[str, Any]:
+        """SITL: the UR controller emulator of arm `index` listens on 127.0.0.<index + 1>
+        (ur_rtde takes a host, never a port: each arm needs its own loopback address)."""
+        del config, ports
+        return {"host": f"127.0.0.{index + 1}"}
+
     def __init__(self, robot_id: str, config: Mapping[str, Any]) -> None:
         super().__init__(robot_id, config)
         c = self.config

@@ -1,5 +1,6 @@
 """The docker-compose files: each validates, and each rockwalk service in it is a real
-`rockwalk service NAME --config FILE` of a deployment file that validates."""
+`rockwalk service NAME --config FILE` of a deployment file that validates (or the SITL of a
+setting's field deployment)."""
 
 from __future__ import annotations
 
@@ -19,8 +20,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DOCKER = ROOT / "docker"
 COMPOSE = sorted(DOCKER.glob("compose.*.yml"))
 # where the Dockerfile puts the deployment files inside the image
-IMAGE_PATHS = {"/etc/rockwalk/sitl/": ROOT / "services" / "configs",
-               "/etc/rockwalk/": DOCKER / "config"}
+IMAGE_PATHS = {"/etc/rockwalk/": DOCKER / "config"}
 ENV_DEFAULT = re.compile(r"\$\{(\w+):-([^}]*)\}")
 
 
@@ -65,6 +65,12 @@ def test_every_service_is_a_rockwalk_service_of_a_valid_deployment(path: Path):
             continue
         cmd = [_expand(c) for c in svc["command"]]
         args = parser.parse_args(cmd)
+        if args.command == "sitl":  # the SITL of a setting's field deployment
+            from services.sitl import field_file
+
+            load_deployment(field_file(args.setting))
+            seen += 1
+            continue
         assert args.command == "service", f"{name}: {cmd}"
         dep = load_deployment(_host_path(args.config))
         assert args.name in dep.services, f"{name}: no service {args.name} in {args.config}"

@@ -5,20 +5,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cli.commands.sitl import config_for
 from services.config import load_deployment
 from services.layout import team
 from services.planner import START_TOLERANCE_M, start_gap
+from services.sitl import field_file
 
 
 @pytest.fixture(scope="module")
 def caging():
-    return team(load_deployment(config_for("single-arm-caging")))
+    return team(load_deployment(field_file("single-arm-caging")))
 
 
 @pytest.fixture(scope="module")
 def cables():
-    return team(load_deployment(config_for("dual-arm-cable")))
+    return team(load_deployment(field_file("dual-arm-cable")))
 
 
 def test_the_gap_is_the_distance_to_where_the_robot_holds_c(caging) -> None:

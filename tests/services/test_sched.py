@@ -12,6 +12,7 @@ import pytest
 
 from services.config import ConfigError, load_deployment
 from services.sched import Priority, PriorityError, parse_priority
+from services.sitl import SETTINGS
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -80,9 +81,23 @@ def test_realtime_is_fifo_when_allowed_and_says_why_when_not() -> None:
         assert out[1].split()[:2] == ["False", "False"]
 
 
-def test_the_sitl_deployments_put_the_latency_chain_first() -> None:
-    dep = load_deployment(ROOT / "services" / "configs" / "single-arm-caging.toml")
-    by_kind = {s.kind: s.priority.policy for s in dep.services.values()}
-    assert by_kind["logger"] == "background"
-    for kind in ("router", "sim", "estimator", "planner", "robot"):
-        assert by_kind[kind] == "realtime", kind
+@pytest.mark.parametrize("setting", SETTINGS)
+def test_the_deployments_put_the_latency_chain_first_and_the_world_outside_it(setting,
+                                                                               tmp_path) -> None:
+    """The field file asks for realtime on the whole chain (sensor bridge, estimator, planner,
+    robots); its SITL keeps that, runs the embedded router in the same class and the world
+    (the emulators) outside it."""
+    from cli.commands.sitl import sitl_config
+
+    p = tmp_path / "sitl.toml"
+    p.write_text(sitl_config(setting)[0])
+    dep = load_deployment(p)
+    by_kind: dict[str, set[str]] = {}
+    for s in dep.services.values():
+        by_kind.setdefault(s.kind, set()).add(s.priority.policy)
+    assert by_kind["logger"] == {"background"}
+    assert by_kind["sim"] == {"normal"}
+    for kind in ("router", "estimator", "planner", "robot"):
+        assert by_kind[kind] == {"realtime"}, kind
+    assert by_kind.get("imu", {"realtime"}) == {"realtime"}
+    assert by_kind.get("mocap", {"realtime"}) == {"realtime"}

@@ -14,7 +14,14 @@ from mcap.reader import make_reader
 
 from analysis.report import KEYS
 from cli.commands.sitl import run_sitl
+from services.config import load_deployment
 from services.mcaplog import is_complete, iter_messages, log_files
+from services.sitl import field_file
+
+
+def _amplitude(setting: str) -> float:
+    """The gait's amplitude setpoint in the setting's field deployment (deg)."""
+    return float(load_deployment(field_file(setting)).gait_config().amplitude)
 
 
 def _check_log(out) -> None:
@@ -39,7 +46,7 @@ def test_short_sitl_walk_end_to_end(tmp_path):
     assert rep["steps"] >= 5, rep["phases"]
     assert not rep["fell"] and rep["abort_reasons"] == []
     assert "WALK" in rep["phases"] and rep["phases"][-1] in ("STOP", "RAISE", "IDLE")
-    assert 30.0 < rep["amplitude_deg_mean"] < 50.0  # the gait's 40 deg setpoint
+    assert rep["amplitude_deg_mean"] == pytest.approx(_amplitude("single-arm-caging"), abs=3.0)
     assert rep["net_forward_m"] > 0.02
     assert rep["decode_errors"] == 0 and rep["log_complete"]
     assert rep["latency_ms_p50"] is not None and rep["latency_ms_p50"] < 20.0
@@ -101,12 +108,12 @@ def test_sigkill_of_any_service_mid_walk_is_survived(tmp_path, victim):
 @pytest.mark.parametrize("setting", ["single-quad-caging", "dual-arm-cable", "dual-quad-cable"])
 def test_every_setting_walks_in_sitl(tmp_path, setting):
     """Every setting walks with sim robots (the cables as rods, the formation oriented by the
-    slowly followed lean heading); 30 s: about 25 steps at the 40 deg setpoint, then STOP and
-    RAISE."""
+    slowly followed lean heading); 30 s: about 25 steps at the deployment's amplitude, then STOP
+    and RAISE."""
     rep = run_sitl(setting, "sim", 30.0, tmp_path)
     assert not rep["fell"] and rep["abort_reasons"] == [], rep["abort_reasons"]
     assert rep["steps"] >= 15, rep["phases"]
-    assert rep["amplitude_deg_mean"] == pytest.approx(40.0, abs=2.0)
+    assert rep["amplitude_deg_mean"] == pytest.approx(_amplitude(setting), abs=2.0)
     assert rep["amplitude_deg_std"] < 1.5
     assert rep["net_forward_m"] > 0.1
     assert "RAISE" in rep["phases"]

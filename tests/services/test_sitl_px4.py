@@ -14,8 +14,8 @@ import pytest
 
 from analysis.report import RunLog
 from services.sim import PX4_FAULTS
+from services.sitl import field_file
 
-CONFIGS = Path(__file__).resolve().parents[2] / "services" / "configs"
 QUADS = ("quad0", "quad1")
 
 pytestmark = [pytest.mark.slow, pytest.mark.sitl, pytest.mark.timeout(400)]
@@ -54,7 +54,7 @@ def test_flight_sequence_takeoff_pretension_gait_slacken_land(tmp_path: Path) ->
     pytest.importorskip("mavsdk")
     from cli.commands.sitl import run_sitl
 
-    rep = run_sitl("dual-quad-cable", "px4", 6.0, tmp_path)  # pre-tension 4 s, tip 2 s, stop
+    rep = run_sitl("dual-quad-cable", None, 6.0, tmp_path)  # pre-tension 4 s, tip 2 s, stop
     on_disk = json.loads((tmp_path / "report.json").read_text())
     log = RunLog(tmp_path / "run.mcap")
     for rid in QUADS:
@@ -85,7 +85,7 @@ def test_flight_sequence_takeoff_pretension_gait_slacken_land(tmp_path: Path) ->
 
 
 def _deployment_without_planner_restart(tmp_path: Path) -> Path:
-    text = (CONFIGS / "dual-quad-cable-px4.toml").read_text()
+    text = field_file("dual-quad-cable").read_text()
     text = text.replace('[services.planner]\nkind = "planner"\n',
                         '[services.planner]\nkind = "planner"\nrestart = false\n')
     assert "restart = false" in text
@@ -100,7 +100,7 @@ def test_planner_killed_mid_walk_vehicles_hold_then_land(tmp_path: Path) -> None
     pytest.importorskip("mavsdk")
     from cli.commands.sitl import run_sitl
 
-    run_sitl(str(_deployment_without_planner_restart(tmp_path)), "px4", 18.0, tmp_path,
+    run_sitl(str(_deployment_without_planner_restart(tmp_path)), None, 18.0, tmp_path,
              kill=[(5.5, "planner")])
     log = RunLog(tmp_path / "run.mcap")
     for rid in QUADS:
@@ -130,7 +130,7 @@ def test_one_link_lost_mid_walk_the_other_holds_gait_aborts_both_land(tmp_path: 
             (tmp_path / PX4_FAULTS).write_text(json.dumps({"quad1": {"link": False}}))
             cut.set()
 
-    rep = run_sitl("dual-quad-cable", "px4", 20.0, tmp_path, progress_cb=progress)
+    rep = run_sitl("dual-quad-cable", None, 20.0, tmp_path, progress_cb=progress)
     assert cut.is_set()
     assert "ABORT" in rep["phases"]
     assert any("quad1" in r for r in rep["abort_reasons"]), rep["abort_reasons"]
@@ -149,7 +149,7 @@ def test_sitl_walks_20_steps_with_two_quadrotors(tmp_path: Path) -> None:
     pytest.importorskip("mavsdk")
     from cli.commands.sitl import run_sitl
 
-    rep = run_sitl("dual-quad-cable", "px4", 60.0, tmp_path)  # 20 steps fit in 60 s
+    rep = run_sitl("dual-quad-cable", None, 60.0, tmp_path)  # 20 steps fit in 60 s
     assert rep["steps"] >= 20 and not rep["fell"], rep
     on_disk = json.loads((tmp_path / "report.json").read_text())
     ph = on_disk["phases"]  # STOP is skipped when the rocking is already below 2.5 deg
@@ -171,7 +171,7 @@ def test_sitl_single_quad_caging_walks_20_steps(tmp_path: Path) -> None:
     pytest.importorskip("mavsdk")
     from cli.commands.sitl import run_sitl
 
-    rep = run_sitl("single-quad-caging", "px4", 60.0, tmp_path)
+    rep = run_sitl("single-quad-caging", None, 60.0, tmp_path)
     assert rep["steps"] >= 20 and not rep["fell"], rep
     on_disk = json.loads((tmp_path / "report.json").read_text())
     assert "WALK" in on_disk["phases"] and on_disk["phases"][-2:] == ["RAISE", "IDLE"]

@@ -13,8 +13,9 @@ import pytest
 from services.config import load_deployment
 from services.layout import initial_robot_positions
 from services.planner import ArmReach, edge_action
+from services.sitl import field_file
 
-CONFIG = Path(__file__).resolve().parents[2] / "services" / "configs" / "single-arm-caging-ur.toml"
+CONFIG = field_file("single-arm-caging")
 
 
 def test_edge_action_stops_a_walk_near_the_edge_and_aborts_outside() -> None:
@@ -93,7 +94,7 @@ def test_sitl_drives_a_ur10_through_ur_rtde_and_reports_it(tmp_path: Path) -> No
     pytest.importorskip("rtde_control")
     from cli.commands.sitl import run_sitl
 
-    rep = run_sitl("single-arm-caging", "ur", 20.0, tmp_path)
+    rep = run_sitl("single-arm-caging", None, 20.0, tmp_path)
     on_disk = json.loads((tmp_path / "report.json").read_text())
     arm = on_disk["robots"]["arm0"]
     assert arm["type"] == "ur" and arm["model"] == "ur10" and arm["host"] == "127.0.0.1"
@@ -137,7 +138,7 @@ def test_sitl_walks_30_steps_with_a_ur10_and_stops_at_the_workspace_edge(tmp_pat
     pytest.importorskip("rtde_control")
     from cli.commands.sitl import run_sitl
 
-    rep = run_sitl("single-arm-caging", "ur", 240.0, tmp_path)
+    rep = run_sitl("single-arm-caging", None, 240.0, tmp_path)
     assert rep["steps"] >= 30 and not rep["fell"]
     ref = _closed_loop_forward_per_step(CONFIG)
     assert 0.7 < rep["forward_per_step_m"] / ref < 1.4, (rep["forward_per_step_m"], ref)
@@ -151,7 +152,7 @@ def test_sitl_walks_30_steps_with_a_ur10_and_stops_at_the_workspace_edge(tmp_pat
     assert "nothing to stop" in rep["commands"]["stop"]["error"]
 
 
-DUAL = Path(__file__).resolve().parents[2] / "services" / "configs" / "dual-arm-cable-ur.toml"
+DUAL = field_file("dual-arm-cable")
 
 
 def tracking_lag(states: list[dict], setpoints: list[dict], phases: tuple[str, ...] = ("WALK",)
@@ -178,7 +179,7 @@ def test_dual_arm_ur_deployment_starts_both_anchors_inside_on_their_own_controll
     dep = load_deployment(DUAL)
     arms = {s.robot_id: s for s in dep.robots()}
     assert sorted(arms) == ["arm0", "arm1"]
-    assert {str(s.params.backend["host"]) for s in arms.values()} == {"127.0.0.1", "127.0.0.2"}
+    assert len({str(s.params.backend["host"]) for s in arms.values()}) == 2
     start = initial_robot_positions(dep)
     for rid, s in arms.items():
         assert s.robot_type == "ur"
@@ -258,7 +259,7 @@ def test_sitl_dual_arm_cable_walks_with_two_ur10_in_step(tmp_path: Path) -> None
     from analysis.report import RunLog
     from cli.commands.sitl import run_sitl
 
-    rep = run_sitl("dual-arm-cable", "ur", 45.0, tmp_path)
+    rep = run_sitl("dual-arm-cable", None, 45.0, tmp_path)
     assert not rep["fell"] and "ABORT" not in rep["phases"], rep.get("phases")
     assert rep["steps"] >= 20
     log = RunLog(tmp_path / "run.mcap")

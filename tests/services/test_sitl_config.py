@@ -1,0 +1,89 @@
+"""services/sitl.py: a SITL run is the field deployment with its hardware endpoints swapped
+for the world's emulators on loopback, and nothing else."""
+
+from __future__ import annotations
+
+import tomllib
+
+import pytest
+
+from cli.commands.sitl import sitl_config
+from services.config import load_deployment
+from services.sitl import (
+    SETTINGS,
+    FreePorts,
+    field_file,
+    load_toml,
+    prune_empty,
+    sitl_deployment,
+    undo,
+    world_file,
+)
+
+
+@pytest.mark.parametrize("setting", SETTINGS)
+def test_every_setting_has_a_field_file_and_a_world(setting):
+    dep = load_deployment(field_file(setting))
+    assert dep.deployment.setting == setting
+    assert not any(s.kind == "sim" for s in dep.services.values())
+    assert "world" in load_toml(world_file(setting), "world file")
+
+
+@pytest.mark.parametrize("setting", SETTINGS)
+def test_sitl_differs_from_the_field_file_only_in_the_substituted_endpoints(setting, tmp_path):
+    """The effective config of `rockwalk sitl --config F`: undoing its substitutions gives F
+    back exactly; every substitution is an endpoint (router, robot, mocap, CAN) or the world
+    and router SITL adds, and every endpoint left points at loopback."""
+    field = load_toml(field_file(setting), "field file")
+    text, subs, src = sitl_config(setting)
+    assert src == field_file(setting)
+    sitl = tomllib.loads(text)
+    assert prune_empty(undo(sitl, subs)) == prune_empty(field)
+    allowed = ("bus.router", "services.router", "services.sim", ".params.backend.connection",
+               ".params.backend.host", ".params.system", ".params.hostname",
+               ".params.interface", ".params.options")
+    for s in subs:
+        assert s.key.startswith(allowed[:3]) or s.key.endswith(allowed[3:]), s.key
+        assert s.why
+    out = tmp_path / "sitl.toml"
+    out.write_text(text)
+    dep = load_deployment(out)   # a valid deployment the launcher can run
+    assert dep.bus_section.router.startswith("tcp/127.0.0.1:")
+    for svc in dep.services.values():
+        be = dict(svc.params.backend) if svc.kind == "robot" else {}
+        for key in ("connection", "host"):
+            if key in be:
+                assert "127.0.0." in str(be[key]), (svc.name, be[key])
+        if svc.kind == "mocap":
+            assert svc.params.system == "sitl" and svc.params.hostname.startswith("127.0.0.1:")
+        if svc.kind == "imu":
+            assert svc.params.interface == "socketcand"
+            assert svc.params.options["host"] == "127.0.0.1"
+    # the world and its router start first; the priorities are the field's
+    assert list(dep.services)[:2] == ["router", "sim"]
+    for name, s in field["services"].items():
+        assert sitl["services"][name].get("priority") == s.get("priority")
+
+
+def test_robot_type_sim_and_the_truth_estimator_are_named_substitutions():
+    text, subs, _ = sitl_config("dual-arm-cable", robot_type="sim", estimator="truth")
+    sitl = tomllib.loads(text)
+    keys = {s.key for s in subs}
+    for arm in ("robot-arm0", "robot-arm1"):
+        assert sitl["services"][arm]["robot_type"] == "sim"
+        assert f"services.{arm}.robot_type" in keys
+    assert sitl["services"]["estimator"]["backend"] == "truth"
+    assert "services.estimator.backend" in keys
+
+
+def test_ports_are_free_and_never_given_twice():
+    ports = FreePorts()
+    got = [ports("tcp") for _ in range(20)] + [ports("udp") for _ in range(20)]
+    assert len(set(got[:20])) == 20 and len(set(got[20:])) == 20
+
+
+def test_a_field_file_that_runs_a_world_is_refused():
+    field = load_toml(field_file("single-arm-caging"), "field file")
+    field["services"]["sim"] = {"kind": "sim"}
+    with pytest.raises(ValueError, match="already has a service 'sim'"):
+        sitl_deployment(field, load_toml(world_file("single-arm-caging"), "w"), FreePorts())
