@@ -81,6 +81,11 @@ class EstimatorConfig:
     yaw_offset_walk: float = 0.002   # rad/sqrt(s)
     c_jerk: float = 300.0           # spectral density of the jerk of C (tracker), m^2/s^5
     use_c_accel: bool = True
+    # C's acceleration fed to the model is clipped to this (m/s^2): no robot moves C faster,
+    # and a jumpy C stream (light vehicles on cables) must not drive the model wild
+    c_accel_limit: float = 20.0
+    # rates beyond this (rad/s) are no rocking object but a diverged filter: it restarts
+    max_rate: float = 30.0
     max_substep: float = 0.005
     accel_coupling: float = 1.0      # rate noise grows by (|a_C| / accel_coupling)^2 (m/s^2)
     gyro_max_innovation: float = 3.0  # rad/s: a larger gyro innovation is an outlier
@@ -98,6 +103,10 @@ class EstimatorConfig:
     # the robot to a C tens of centimetres from where it holds the object
     valid_position_std: float = 0.10
     initial_xy: tuple[float, float] = (0.0, 0.0)
+
+
+class _Diverged(Exception):
+    """The prediction left every physical bound: the filter must restart."""
 
 
 class _Ekf(ExtendedKalmanFilter):
@@ -282,6 +291,10 @@ class ObjectEstimator:
         self._tracker.update(tt, cv)
         self._last_c = (tt, cv.copy())
         a_c = self._tracker.accel() if self.cfg.use_c_accel else np.zeros(2)
+        na = float(np.linalg.norm(a_c))
+        if na > self.cfg.c_accel_limit:
+            self._count("c_accel_clipped")
+            a_c = a_c * (self.cfg.c_accel_limit / na)
         self._add(_Item(tt, self._next_seq(), "c", (cv, a_c)))
 
     def state(self, t: float) -> ObjectState:
@@ -303,6 +316,10 @@ class ObjectEstimator:
             dt = min(t - ck.t, 1.0)
             x, P = K.propagate_cov(x, P, self._Q(ck.a_c), self.p, ck.a_c, self.cfg.c_spin, dt,
                                    2.0 * self.cfg.max_substep)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+            self._count("diverged")
+            self.reset()
+            return ObjectState(t=float(t), q=np.zeros(5), qd=np.zeros(5), valid=False)
         st = self._object_state(t, x, P, valid=(t - ck.t_meas) <= self.cfg.stale_after)
         if t > self._t_state:
             self._t_state = t
@@ -368,13 +385,18 @@ class ObjectEstimator:
         """Apply the held samples measured up to t_lim, in time order; a sample older than
         the filter's time (later than the reorder delay) is put in its place by a re-run."""
         pending = self._pending
-        while pending and pending[0][0] <= t_lim:
-            item = heapq.heappop(pending)[2]
-            if item.t >= self._t:
-                self._process(item, first=True)
-                self._record(item)
-            else:
-                self._rewind_insert(item)
+        try:
+            while pending and pending[0][0] <= t_lim:
+                item = heapq.heappop(pending)[2]
+                if item.t >= self._t:
+                    self._process(item, first=True)
+                    self._record(item)
+                else:
+                    self._rewind_insert(item)
+        except _Diverged:
+            self._count("diverged")  # the next pose or IMU sample re-initialises it
+            self.reset()
+            return
         self._trim()
 
     def _record(self, item: _Item) -> None:
@@ -439,6 +461,8 @@ class ObjectEstimator:
             ekf.predict(u=x)
         ekf.x[3] = min(max(ekf.x[3], 0.02), 1.55)
         self._t = t
+        if not (np.all(np.isfinite(ekf.x)) and np.all(np.abs(ekf.x[5:8]) < self.cfg.max_rate)):
+            raise _Diverged()
 
     def _update(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, key: str, first: bool
                 ) -> bool:

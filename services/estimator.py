@@ -102,6 +102,10 @@ class EstimatorService(ServiceBase):
 
     def _publish(self, t: float) -> None:
         s = self.est.state(t)
+        fields = (s.q, s.qd, s.G, s.D, s.C, [s.energy, s.energy_osc, s.energy_std])
+        if not all(v is not None and np.all(np.isfinite(v)) for v in fields):
+            self.count("nonfinite_states")  # never on the bus; the filter restarts itself
+            return
         if s.valid and s.C is not None and np.all(np.isfinite(s.C)):
             self.c_est = np.asarray(s.C, float)
             self.g_est = np.asarray(s.G, float) if s.G is not None else None

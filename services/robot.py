@@ -216,7 +216,10 @@ class RobotService(ServiceBase):
             return
         try:
             if self.watchdog != "finished":
-                self._call(self.robot.hold())
+                try:
+                    self._call(self.robot.hold())
+                except Exception as e:  # noqa: BLE001 - a refused hold must not stop the close
+                    self.log.warning("hold at shutdown: %s", e)
             self._call(self.robot.close())
         finally:
             self.loop.call_soon_threadsafe(self.loop.stop)

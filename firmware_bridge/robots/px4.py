@@ -342,12 +342,21 @@ class Px4Robot(Robot):
                          and self._tel["health"].is_local_position_ok,
                          self.health_timeout_s, "PX4 to be armable (position estimate, checks)")
 
-    async def arm(self) -> None:
-        try:
-            await self._io(self._plugins["action"].arm())
-        except Exception as e:
-            raise RobotError(f"robot {self.robot_id}: PX4 refused to arm: {e}; "
-                             f"{list(self._statustexts)[-2:]}") from e
+    async def arm(self, attempts: int = 3) -> None:
+        """Arm; a refusal for the position estimate (a vision stream that just had a gap) is
+        retried once it is armable again, any other refusal is final."""
+        for k in range(attempts):
+            try:
+                await self._io(self._plugins["action"].arm())
+                return
+            except Exception as e:
+                why = " ".join(list(self._statustexts)[-2:])
+                if k + 1 < attempts and "position" in why.lower():
+                    await asyncio.sleep(1.0)
+                    await self._armable()
+                    continue
+                raise RobotError(f"robot {self.robot_id}: PX4 refused to arm: {e}; "
+                                 f"{list(self._statustexts)[-2:]}") from e
 
     async def takeoff(self, altitude_m: float | None = None) -> None:
         alt = self.takeoff_altitude_m if altitude_m is None else float(altitude_m)
