@@ -178,7 +178,7 @@ class ServiceSection(_S):
     robot_type: str = ""
     robot_id: str = ""
     restart: bool = True
-    priority: str = ""  # services/sched.py: realtime[:N] | normal | background[:N]
+    priority: str = ""  # services/sched.py: realtime[:N] | high[:N] | normal | background[:N]
     params: dict[str, Any] = msgspec.field(default_factory=dict)
 
 

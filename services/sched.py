@@ -1,11 +1,15 @@
 """CPU scheduling of a service process: the latency chain (sensor bridge -> estimator ->
-planner -> robot, the router between them, the SITL world) first, the logger last.
+planner -> robot, the router between them) first, the SITL world next, the logger last.
 
 A service's `priority` (deployment file, per service) is one of
 - `realtime[:N]`: SCHED_FIFO at priority N (1-99, default 10). Needs CAP_SYS_NICE (root, or
   `cap_add: [SYS_NICE]` in compose); without it the service falls back to `normal` and says so.
   A FIFO task runs as soon as its message arrives instead of waiting for a busy neighbour's
   time slice: on a loaded 2-core host this is what keeps the setpoint latency's tail short.
+- `high[:N]`: the time-sharing class at nice -N (default 10; needs CAP_SYS_NICE, else normal):
+  a large share of the CPU against other programs without preempting the realtime chain (the
+  SITL world: it stands in for hardware, so a busy neighbour must not starve it, but it must
+  not delay the chain either).
 - `normal`: the default time-sharing class.
 - `background[:N]`: nice N (default 10): runs when nothing else wants the CPU (the logger;
   its writer batches, so a late wake-up costs nothing).
@@ -17,7 +21,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-DEFAULT_BY_KIND = {"logger": "background"}
+DEFAULT_BY_KIND = {"logger": "background", "sim": "high"}
 
 
 class PriorityError(ValueError):
@@ -37,13 +41,14 @@ def parse_priority(text: str, kind: str = "") -> Priority:
     """`priority` as written in a deployment ('' -> the kind's default)."""
     text = (text or DEFAULT_BY_KIND.get(kind, "normal")).strip()
     name, _, arg = text.partition(":")
-    if name not in ("realtime", "normal", "background"):
-        raise PriorityError(f"'{text}' is not realtime[:1-99], normal or background[:1-19]")
+    if name not in ("realtime", "high", "normal", "background"):
+        raise PriorityError(f"'{text}' is not realtime[:1-99], high[:1-20], normal or "
+                            "background[:1-19]")
     if name == "normal":
         if arg:
             raise PriorityError(f"'{text}': normal takes no level")
         return Priority("normal")
-    default, lo, hi = (10, 1, 99) if name == "realtime" else (10, 1, 19)
+    default, lo, hi = {"realtime": (10, 1, 99), "high": (10, 1, 20)}.get(name, (10, 1, 19))
     try:
         level = int(arg) if arg else default
     except ValueError:
@@ -66,4 +71,11 @@ def apply_priority(p: Priority) -> str:
     if p.policy == "background":
         os.nice(p.level)
         return str(p)
+    if p.policy == "high":
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, -p.level)
+            return str(p)
+        except (PermissionError, OSError) as e:
+            return (f"normal (high refused: {e.strerror or e}; run as root or add "
+                    "CAP_SYS_NICE)")
     return "normal"

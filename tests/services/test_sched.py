@@ -24,16 +24,31 @@ ROOT = Path(__file__).resolve().parents[2]
     ("realtime:42", "robot", Priority("realtime", 42)),
     ("background:5", "logger", Priority("background", 5)),
     ("normal", "logger", Priority("normal")),
+    ("", "sim", Priority("high", 10)),
+    ("high:5", "sim", Priority("high", 5)),
 ])
 def test_priority_values(text: str, kind: str, want: Priority) -> None:
     assert parse_priority(text, kind) == want
 
 
 @pytest.mark.parametrize("text", ["fast", "realtime:0", "realtime:100", "realtime:x",
-                                  "background:20", "normal:3"])
+                                  "background:20", "normal:3", "high:0", "high:21"])
 def test_bad_priorities_are_refused(text: str) -> None:
     with pytest.raises(PriorityError):
         parse_priority(text)
+
+
+def test_high_lowers_the_niceness_when_allowed() -> None:
+    out = _in_child("""
+        import os
+        from services.sched import Priority, apply_priority
+        print(apply_priority(Priority("high", 7)))
+        print(os.getpriority(os.PRIO_PROCESS, 0))
+    """).splitlines()
+    if out[0] == "high:7":
+        assert int(out[1]) == -7
+    else:
+        assert out[0].startswith("normal (high refused:")
 
 
 def test_a_bad_priority_in_a_deployment_names_the_field(tmp_path: Path) -> None:
@@ -86,7 +101,7 @@ def test_the_deployments_put_the_latency_chain_first_and_the_world_outside_it(se
                                                                                tmp_path) -> None:
     """The field file asks for realtime on the whole chain (sensor bridge, estimator, planner,
     robots); its SITL keeps that, runs the embedded router in the same class and the world
-    (the emulators) outside it."""
+    (the emulators) outside it, at a high share of the time-sharing class."""
     from cli.commands.sitl import sitl_config
 
     p = tmp_path / "sitl.toml"
@@ -96,7 +111,7 @@ def test_the_deployments_put_the_latency_chain_first_and_the_world_outside_it(se
     for s in dep.services.values():
         by_kind.setdefault(s.kind, set()).add(s.priority.policy)
     assert by_kind["logger"] == {"background"}
-    assert by_kind["sim"] == {"normal"}
+    assert by_kind["sim"] == {"high"}
     for kind in ("router", "estimator", "planner", "robot"):
         assert by_kind[kind] == {"realtime"}, kind
     assert by_kind.get("imu", {"realtime"}) == {"realtime"}
