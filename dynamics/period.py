@@ -1,7 +1,8 @@
 """The period of free rocking with C held fixed (Sec. IV-A, Fig. 3b).
 
 The object is released at rest at spin phi = amplitude with C at height L cos(nutation) (the
-nutation of DESIGN.md §5). With C and G at rest the motion has one degree of freedom: q moves
+nutation of docs/architecture.md). With C and G at rest the motion has one degree of
+freedom: q moves
 along the null direction n of A(q), scaled to unit spin rate, so q_dot = phi_dot n and
 
     E = 1/2 m_eff(phi) phi_dot^2 + V(phi),   m_eff(phi) = m |J_CM(q) n(q)|^2,

@@ -1,6 +1,7 @@
 """The robot allocation the planner publishes: one target per robot from the C target.
 
-Settings (DESIGN.md §1): `single-arm-caging`, `single-quad-caging` (one rigid attachment: C =
+Settings (docs/architecture.md): `single-arm-caging`, `single-quad-caging` (one rigid
+attachment: C =
 robot position + offset, no cable), `dual-arm-cable`, `dual-quad-cable` (a V of two cables,
 Sec. VII-D/E), and N-robot cable teams of mixed robot types (`n_robots`, `kinds`; three cables
 form the tetrahedron of Sec. VII-F2b). The cable geometry and statics are in planner/cables.py.

@@ -1,6 +1,7 @@
 """Access control for the zenoh router: who may publish what on the bus.
 
-The policy of DESIGN.md §8 in zenoh 1.x's ACL vocabulary (rules, subjects, policies): only the
+The safety policy of docs/architecture.md in zenoh 1.x's ACL vocabulary (rules, subjects,
+policies): only the
 planner may publish robot setpoints, only robot services publish robot state, sensors only come
 from the sensor bridges (and the SITL world), the object state only from the estimator. Everyone
 authenticated may subscribe, query and announce liveliness on `rw/**`. Unknown clients are

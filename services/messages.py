@@ -158,7 +158,7 @@ class HealthMsg(Msg):
     sched: str = ""  # the CPU scheduling in effect (services/sched.py)
 
 
-# key pattern -> message type (DESIGN.md §4). `*` is one key chunk.
+# key pattern -> message type (docs/architecture.md, the bus). `*` is one key chunk.
 V = "rw/1"
 KEY_TYPES: list[tuple[str, type[Msg]]] = [
     (f"{V}/object/state", ObjectStateMsg),

@@ -5,7 +5,8 @@ Each object state (`rw/1/object/state`) updates the gait and, at once, the C tar
 the current time is allocated to the robots and published on `rw/1/robot/<id>/setpoint` with the
 state's measurement time and a deadline `deadline_s` ahead. Commands: queryables
 `rw/1/ctl/planner/<cmd>` (start, stop, abort, reset, heading {deg}, waypoint {x, y},
-circle {radius}, status), answered with the gait's own dict. Safety (DESIGN.md §8): while the
+circle {radius}, status), answered with the gait's own dict. Safety
+(docs/architecture.md): while the
 object state is stale (`stale_s`) no setpoint goes out (the robots hold on their watchdogs) and
 a walking gait aborts to a hold; so does it when a robot's state goes stale (that robot is not
 executing).

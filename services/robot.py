@@ -1,7 +1,7 @@
 """The robot service: one process per robot, its backend chosen by type (`create_robot`).
 
 It executes the planner's setpoints on `rw/1/robot/<id>/setpoint` and publishes the measured
-state on `rw/1/robot/<id>/state` at `rate_hz`. Safety (DESIGN.md §8): a setpoint past its
+state on `rw/1/robot/<id>/state` at `rate_hz`. Safety (docs/architecture.md): a setpoint past its
 deadline is dropped (deadline miss); a NaN or out-of-fence or too-fast setpoint is rejected and
 counted, it never reaches the backend; the staleness watchdog holds after `hold_after_s`
 without a fresh setpoint and finishes (land / stop) after `finish_after_s`; after finishing, the

@@ -6,7 +6,7 @@ from cli.common import add_json_flag, emit
 
 
 def register(sub) -> None:
-    p = sub.add_parser("objects", help="list the object presets (DESIGN.md §7)")
+    p = sub.add_parser("objects", help="list the object presets")
     add_json_flag(p)
     p.set_defaults(func=run)
 
