@@ -350,7 +350,7 @@ def markdown(report: dict[str, Any], plots: list[str] | None = None) -> str:
 
 def plots(path: str | Path, out_dir: str | Path) -> list[str]:
     """Fig. 9(a)-like: path of G, D and C seen from above; Fig. 9(b)-like: spin, nutation and
-    oscillation energy over time."""
+    oscillation energy over time. Titles, units, a legend for every line, outside the axes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -363,32 +363,41 @@ def plots(path: str | Path, out_dir: str | Path) -> list[str]:
     files = []
     if not len(t):
         return files
+    what = "true state (the sim's)" if src == "truth" else "estimated state"
+    outside = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 0.0,
+               "fontsize": "small"}
     C = np.array([r["C"] for r in (log.truth or log.state)])
-    fig, ax = plt.subplots(figsize=(6, 6))
-    ax.plot(G[:, 0], G[:, 1], "r-", lw=0.8, label="contact point G")
-    ax.plot(D[:, 0], D[:, 1], "k-", lw=0.8, label="disk centre D")
-    ax.plot(C[:, 0], C[:, 1], "b-", lw=0.8, label="control point C")
-    ax.set_aspect("equal")
+    fig, ax = plt.subplots(figsize=(7, 6))
+    ax.plot(G[:, 0], G[:, 1], "r-", lw=0.8, label="G, contact point on the ground")
+    ax.plot(D[:, 0], D[:, 1], "k-", lw=0.8, label="D, centre of the base disk")
+    ax.plot(C[:, 0], C[:, 1], "b-", lw=0.8, label="C, control point (held by the robots)")
+    ax.plot(C[0, 0], C[0, 1], "bo", ms=4, label="start of C")
+    ax.plot(C[-1, 0], C[-1, 1], "bs", ms=4, label="end of C")
+    ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"path seen from above ({src})")
-    ax.legend()
+    ax.set_title(f"paths seen from above, {what} (Fig. 9a)")
+    ax.legend(**outside)
     f = out_dir / "fig9a_path.png"
     fig.savefig(f, dpi=120, bbox_inches="tight")
     plt.close(fig)
     files.append(str(f))
     tt = t - t[0]
-    fig, axs = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-    axs[0].plot(tt, np.degrees(q[:, 4]), lw=0.8)
-    axs[0].set_ylabel("spin phi (deg)")
-    axs[1].plot(tt, np.degrees(q[:, 3]), lw=0.8)
-    axs[1].set_ylabel("nutation theta (deg)")
-    axs[2].plot(tt, e, lw=0.8)
-    axs[2].set_ylabel("E_osc (J)")
-    axs[2].set_xlabel("t (s)")
-    for ev in log.events:
-        if ev.get("kind") == "step":
-            axs[0].axvline(ev["t_meas"] - t[0], color="0.8", lw=0.5)
+    fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    axs[0].plot(tt, np.degrees(q[:, 4]), lw=0.8, label="phi, spin")
+    axs[0].set_ylabel("spin (deg)")
+    axs[1].plot(tt, np.degrees(q[:, 3]), lw=0.8, label="theta, nutation")
+    axs[1].set_ylabel("nutation (deg)")
+    axs[2].plot(tt, e, lw=0.8, label="E_osc, oscillation energy")
+    axs[2].set_ylabel("energy (J)")
+    axs[2].set_xlabel(f"t (s) from the first {what}")
+    steps = [ev["t_meas"] - t[0] for ev in log.events if ev.get("kind") == "step"]
+    for k, ts in enumerate(steps):
+        axs[0].axvline(ts, color="0.8", lw=0.5, zorder=0,
+                       label="a step: the gait's step event" if k == 0 else None)
+    for ax in axs:
+        ax.legend(**outside)
+    fig.suptitle(f"spin, nutation and oscillation energy over time, {what} (Fig. 9b)", y=0.94)
     f = out_dir / "fig9b_spin_nutation.png"
     fig.savefig(f, dpi=120, bbox_inches="tight")
     plt.close(fig)

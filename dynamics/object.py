@@ -106,10 +106,16 @@ def load_object(spec: str | Path) -> ObjectModel:
     if p.suffix == ".toml" or p.exists():
         if not p.exists():
             raise ObjectError(f"object file '{s}' does not exist")
+        if p.is_dir():
+            raise ObjectError(f"object file '{s}' is a directory; give a preset name or a "
+                              ".toml file")
         try:
             data = tomllib.loads(p.read_text())
         except tomllib.TOMLDecodeError as e:
             raise ObjectError(f"object file '{s}' is not valid TOML: {e}") from None
+        except (OSError, UnicodeDecodeError) as e:
+            raise ObjectError(f"object file '{s}' cannot be read: "
+                              f"{getattr(e, 'strerror', None) or e}") from None
         data = data.get("object", data)
         missing = sorted(_TOML_KEYS - {"name"} - set(data))
         if missing:

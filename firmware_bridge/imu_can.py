@@ -96,6 +96,11 @@ class BridgeConfig:
     options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        import can.interfaces
+
+        if self.interface not in can.interfaces.VALID_INTERFACES:
+            raise ValueError(f"interface {self.interface!r} is not a python-can interface; "
+                             f"valid: {', '.join(sorted(can.interfaces.VALID_INTERFACES))}")
         if self.time_base not in ("host", "node"):
             raise ValueError(f"time_base must be 'host' or 'node', got {self.time_base!r}")
         if not 0 <= self.node_id < 16:

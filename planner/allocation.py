@@ -33,8 +33,8 @@ from dynamics.kinematics import configuration, points
 from dynamics.object import ObjectModel
 from planner import cables
 from planner.cables import CableError
+from planner.settings import MAX_CABLE_ROBOTS, SETTINGS
 
-SETTINGS = ("single-arm-caging", "single-quad-caging", "dual-arm-cable", "dual-quad-cable")
 KINDS = ("arm", "quad", "sim")
 # default tension bounds per robot kind (N): quadrotor ~ its spare thrust (100 % thrust lifts a
 # 1 kg payload, Sec. VII-E), UR10 arm ~ its 10 kg payload
@@ -44,6 +44,9 @@ T_MAX = {"arm": 98.0, "quad": 9.0, "sim": 1e4}
 MIN_ELEVATION_DEG = {"arm": 0.0, "quad": 10.0, "sim": 0.0}
 DEFAULT_ANGLE_DEG = {"dual-arm-cable": 76.8, "dual-quad-cable": 120.0}
 DEFAULT_LENGTH = 1.0
+# the options of team_for_setting (also the keys of a deployment file's [deployment].team)
+TEAM_OPTIONS = ("angle_deg", "lengths", "n_robots", "kinds", "ids", "offset", "tilt_deg",
+                "t_min", "t_max")
 # single-quad-caging: C sits this far below the vehicle (U-shaped end-effector under the body)
 QUAD_CAGING_OFFSET = np.array([0.0, 0.0, -0.25])
 
@@ -230,13 +233,12 @@ def team_for_setting(setting: str, obj: ObjectModel, nutation: float, **opts) ->
         raise CableError(f"unknown setting '{setting}'; choose one of {', '.join(SETTINGS)}")
     if not 0.0 < nutation < math.pi / 2:
         raise CableError(f"nutation must be in (0, 90) deg, got {math.degrees(nutation):.2f}")
-    unknown = set(opts) - {"angle_deg", "lengths", "n_robots", "kinds", "ids", "offset",
-                           "tilt_deg", "t_min", "t_max"}
+    unknown = set(opts) - set(TEAM_OPTIONS)
     if unknown:
         raise CableError(f"unknown team option(s): {', '.join(sorted(unknown))}")
     base_kind = "arm" if "-arm-" in setting else "quad"
     if setting.endswith("caging"):
-        n = int(opts.get("n_robots") or 1)
+        n = 1 if opts.get("n_robots") is None else int(opts["n_robots"])
         if n != 1:
             raise CableError(f"{setting} holds C with one robot, got n_robots = {n}")
         kinds = list(opts.get("kinds") or [base_kind])
@@ -248,8 +250,8 @@ def team_for_setting(setting: str, obj: ObjectModel, nutation: float, **opts) ->
         return Team(setting, [spec], None, obj=obj, nutation=nutation)
     n = opts.get("n_robots")
     n = 2 if n is None else int(n)
-    if n < 1:
-        raise CableError(f"a cable team needs at least one robot, got n_robots = {n}")
+    if not 1 <= n <= MAX_CABLE_ROBOTS:
+        raise CableError(f"a cable team has 1..{MAX_CABLE_ROBOTS} robots, got n_robots = {n}")
     kinds = list(opts.get("kinds") or [base_kind] * n)
     if len(kinds) != n:
         raise CableError(f"kinds has {len(kinds)} entries for {n} robots")
@@ -262,7 +264,8 @@ def team_for_setting(setting: str, obj: ObjectModel, nutation: float, **opts) ->
     ids = list(opts.get("ids") or [f"{k}{i}" for i, k in enumerate(kinds)])
     if len(ids) != n or len(set(ids)) != n:
         raise CableError(f"ids must be {n} distinct names, got {ids}")
-    angle = float(opts.get("angle_deg") or DEFAULT_ANGLE_DEG[setting])
+    angle = opts.get("angle_deg")
+    angle = DEFAULT_ANGLE_DEG[setting] if angle is None else float(angle)
     if n >= 2 and not 0.0 < angle < 180.0:
         raise CableError(f"angle between cables must be in (0, 180) deg, got {angle}")
     robots = []

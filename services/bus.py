@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -70,9 +71,11 @@ def open_session(cfg: BusConfig, timeout: float = 10.0) -> zenoh.Session:
             return zenoh.open(cfg.zenoh_config())
         except zenoh.ZError as e:
             if cfg.mode == "router" or time.monotonic() > deadline:
+                # zenoh's message ends with the Rust source line it came from: not for users
+                why = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(e)).strip()
                 raise ConnectionError(
-                    f"cannot open a zenoh {cfg.mode} session on {cfg.connect or cfg.listen}: {e}"
-                ) from None
+                    f"cannot open a zenoh {cfg.mode} session on {cfg.connect or cfg.listen}: "
+                    f"{why}") from None
             time.sleep(0.1)
 
 

@@ -14,6 +14,8 @@ a free port without editing the file.
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import math
 import os
 import tomllib
@@ -282,27 +284,119 @@ class Deployment:
         return math.radians(self.gait_config().upright)
 
 
+def _close(key: str, allowed: list[str]) -> str:
+    """' (did you mean 'x'?)' for the allowed key nearest to a misspelled one, else ''."""
+    near = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+    return f" (did you mean '{near[0]}'?)" if near else ""
+
+
+def _check_keys(data: Any, allowed: list[str], where: str) -> None:
+    """ConfigError naming the file, the section and the first key the schema does not have.
+    `where` is 'FILE: section'."""
+    if not isinstance(data, dict):
+        return
+    for key in data:
+        if key not in allowed:
+            path, _, section = where.partition(": ")
+            hint = _close(key, allowed) or f"; its keys: {', '.join(allowed)}"
+            raise ConfigError(f"{path}: [{section}] has no key '{key}'{hint}")
+
+
+def _msgspec_error(e: msgspec.ValidationError, where: str) -> ConfigError:
+    """'Expected `float`, got `str` - at `$.rate_hz`' -> 'FILE: section.rate_hz: expected ...'."""
+    msg, _, at = str(e).partition(" - at `$")
+    sub = at.rstrip("`")
+    return ConfigError(f"{where}{sub}: {msg[:1].lower()}{msg[1:]}")
+
+
 def _convert(data: Any, t: type, where: str) -> Any:
+    if isinstance(data, dict) and isinstance(t, type) and issubclass(t, msgspec.Struct):
+        _check_keys(data, [f.encode_name for f in msgspec.structs.fields(t)], where)
     try:
         return msgspec.convert(data, t)
     except msgspec.ValidationError as e:
-        msg = str(e).replace("$.", f"{where}.").replace("`$`", f"`{where}`")
-        raise ConfigError(msg) from None
+        raise _msgspec_error(e, where) from None
+
+
+def _check_dataclass(data: Any, cls: type, where: str) -> Any:
+    """Validate a table against a dataclass of the code (GaitConfig, FlightConfig, ...): its
+    keys, their types, and the class's own validate(); returns the instance."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    _check_keys(data, names, where)
+    try:
+        obj = msgspec.convert(data, cls)
+        if hasattr(obj, "validate"):
+            obj.validate()
+    except msgspec.ValidationError as e:
+        raise _msgspec_error(e, where) from None
+    except (ValueError, TypeError) as e:  # validate(): "amplitude must be in ..."
+        first = str(e).split(" ", 1)[0]
+        raise ConfigError(f"{where}.{e}" if first in names else f"{where}: {e}") from None
+    return obj
+
+
+class TeamSection(_S):
+    """[deployment].team: the options of planner.allocation.team_for_setting (TEAM_OPTIONS)."""
+
+    angle_deg: float | None = None
+    lengths: list[float] | None = None
+    n_robots: int | None = None
+    kinds: list[str] | None = None
+    ids: list[str] | None = None
+    offset: list[float] | None = None
+    tilt_deg: float | None = None
+    t_min: float | None = None
+    t_max: float | None = None
+
+
+def _check_nested(path: Path, dep: DeploymentSection, gait: dict[str, Any],
+                  services: dict[str, Service]) -> None:
+    """The tables inside sections that the code reads into its own dataclasses: [gait]
+    (planner.gait.GaitConfig), deployment.team, the planner's flight, the estimator's config,
+    the sim's imu and mocap sensor models."""
+    from planner.gait import GaitConfig
+
+    _check_dataclass(gait, GaitConfig, f"{path}: gait")
+    _convert(dep.team, TeamSection, f"{path}: deployment.team")
+    for s in services.values():
+        where = f"{path}: services.{s.name}.params"
+        if s.kind == "planner" and s.params.flight:
+            from planner.flight import FlightConfig
+
+            _check_dataclass(s.params.flight, FlightConfig, f"{where}.flight")
+        elif s.kind == "estimator" and s.params.config:
+            from estimator.filter import EstimatorConfig
+
+            _check_dataclass(s.params.config, EstimatorConfig, f"{where}.config")
+        elif s.kind == "sim":
+            from sim.sensors import ImuSpec, MocapSpec
+
+            if s.params.imu:
+                _check_dataclass(s.params.imu, ImuSpec, f"{where}.imu")
+            if s.params.mocap:
+                _check_dataclass(s.params.mocap, MocapSpec, f"{where}.mocap")
 
 
 def load_deployment(path: str | Path) -> Deployment:
     """Read and validate a deployment TOML file."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"deployment file {path} is a directory; give a .toml file")
     if not path.is_file():
         raise ConfigError(f"deployment file {path} does not exist")
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    unknown = set(raw) - {"deployment", "bus", "gait", "services"}
-    if unknown:
-        raise ConfigError(f"{path}: unknown top-level table(s) {sorted(unknown)}; expected "
-                          "deployment, bus, gait, services")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: cannot be read: {getattr(e, 'strerror', None) or e}") from None
+    tables = ["deployment", "bus", "gait", "services"]
+    for key in raw:
+        if key not in tables:
+            raise ConfigError(f"{path}: unknown top-level table [{key}]{_close(key, tables)}; "
+                              "expected deployment, bus, gait, services")
     dep = _convert(raw.get("deployment", {}), DeploymentSection, f"{path}: deployment")
     bus = _convert(raw.get("bus", {}), BusSection, f"{path}: bus")
     if bus.mode not in ("client", "peer"):
@@ -322,12 +416,14 @@ def load_deployment(path: str | Path) -> Deployment:
         where = f"{path}: services.{name}"
         sec = _convert(sraw, ServiceSection, where)
         if sec.kind not in KINDS:
-            raise ConfigError(f"{where}.kind: '{sec.kind}' is not one of {', '.join(KINDS)}")
+            raise ConfigError(f"{where}.kind: '{sec.kind}' is not one of {', '.join(KINDS)}"
+                              f"{_close(sec.kind, list(KINDS))}")
         if sec.kind != "robot":
             sec.backend = sec.backend or BACKENDS[sec.kind][0]
             if sec.backend not in BACKENDS[sec.kind]:
                 raise ConfigError(f"{where}.backend: '{sec.backend}' is not one of "
-                                  f"{', '.join(BACKENDS[sec.kind])}")
+                                  f"{', '.join(BACKENDS[sec.kind])}"
+                                  f"{_close(sec.backend, list(BACKENDS[sec.kind]))}")
         else:
             if not sec.robot_type:
                 raise ConfigError(f"{where}.robot_type: required for a robot service")
@@ -337,7 +433,8 @@ def load_deployment(path: str | Path) -> Deployment:
 
             if sec.robot_type not in robot_types():
                 raise ConfigError(f"{where}.robot_type: '{sec.robot_type}' is not one of "
-                                  f"{', '.join(robot_types())}")
+                                  f"{', '.join(robot_types())}"
+                                  f"{_close(sec.robot_type, robot_types())}")
         params = _convert(sec.params, PARAMS[sec.kind], f"{where}.params")
         if sec.kind == "sim" and params.cables not in ("rigid", "slack"):
             raise ConfigError(f"{where}.params.cables: '{params.cables}' is not rigid or slack")
@@ -351,7 +448,9 @@ def load_deployment(path: str | Path) -> Deployment:
     ids = [s.robot_id for s in services.values() if s.kind == "robot"]
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{path}: two robot services share a robot_id: {ids}")
-    return Deployment(path, dep, bus, dict(raw.get("gait") or {}), services)
+    gait = raw.get("gait") or {}
+    _check_nested(path, dep, gait, services)
+    return Deployment(path, dep, bus, dict(gait), services)
 
 
 def with_robot_type(text: str, robot_type: str) -> str:

@@ -74,7 +74,7 @@ class Launcher:
     def __init__(self, config: str | Path, dep: Deployment, out: IO[str] | None = None,
                  env: dict[str, str] | None = None, only: list[str] | None = None,
                  on_line: Callable[[str, str], None] | None = None) -> None:
-        self.config = str(config)
+        self.config = str(Path(config).resolve())  # the services run in the repository
         self.dep = dep
         self.out = out or sys.stdout
         self.env = {**os.environ, **(env or {})}

@@ -32,13 +32,10 @@ from dynamics.object import ObjectModel
 from dynamics.state import ObjectState
 from planner.gait import CSample, Gait, GaitConfig
 from planner.heading import heading_of, wrap
+from planner.settings import CABLES, CAGING, SETTINGS  # noqa: F401 - re-exported
 from sim.robot_model import RobotModel
 
 Observer = Callable[[float, np.ndarray], ObjectState]
-
-CAGING = ("single-arm-caging", "single-quad-caging")
-CABLES = ("dual-arm-cable", "dual-quad-cable")
-SETTINGS = CAGING + CABLES
 
 # IMU-grade noise on the state the planner sees (1 sigma): attitude 0.3 deg, body rates
 # 0.6 deg/s, position of D 2 mm (mocap), its velocity 1 cm/s

@@ -349,38 +349,57 @@ def wait_reader(transport: Any, timeout: float) -> bool:
 
 def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     p = p or argparse.ArgumentParser(prog="imu_node_emulator", description=__doc__.split("\n")[0])
-    p.add_argument("--transport", choices=("slcan", "socketcand"), default="socketcand")
-    p.add_argument("--port", type=int, default=29536, help="socketcand TCP port on 127.0.0.1 "
-                   "(0 = any free port)")
-    p.add_argument("--link", default=None, help="slcan: symlink to the pty (e.g. /tmp/ttyIMU0)")
+    p.add_argument("--transport", choices=("slcan", "socketcand"), default="socketcand",
+                   help="slcan: a serial CAN adapter on a pty; socketcand: CAN over TCP on "
+                   "127.0.0.1")
+    p.add_argument("--port", type=int, default=29536, metavar="PORT",
+                   help="socketcand TCP port on 127.0.0.1, 0..65535 (0: any free port)")
+    p.add_argument("--link", default=None, metavar="PATH",
+                   help="slcan: a symlink to make to the pty, e.g. /tmp/ttyIMU0")
     p.add_argument("--channel", default="can0", help="socketcand bus name")
-    p.add_argument("--object", default="medium-steel")
-    p.add_argument("--truth", choices=("rock", "walk"), default="rock")
-    p.add_argument("--nutation", type=float, default=20.0, help="deg")
-    p.add_argument("--amplitude", type=float, default=20.0, help="deg")
-    p.add_argument("--rate", type=float, default=200.0, help="samples/s (<= 1000)")
-    p.add_argument("--node-id", type=int, default=0)
+    p.add_argument("--object", default="medium-steel", metavar="OBJECT",
+                   help="the object the node sits on: a preset or a TOML file")
+    p.add_argument("--truth", choices=("rock", "walk"), default="rock",
+                   help="rock: free rocking with C fixed; walk: a precomputed walk (needs "
+                   "--duration)")
+    p.add_argument("--nutation", type=float, default=20.0, metavar="DEG",
+                   help="nutation theta of the object, (0, 90) deg")
+    p.add_argument("--amplitude", type=float, default=20.0, metavar="DEG",
+                   help="spin amplitude of the rocking, deg")
+    p.add_argument("--rate", type=float, default=200.0, metavar="HZ",
+                   help="samples per second, (0, 1000] Hz")
+    p.add_argument("--node-id", type=int, default=0, metavar="N", help="node id, 0..15")
     p.add_argument("--fd", action="store_true", help="CAN-FD: one 32-byte frame per sample "
                    "(slcan only)")
-    p.add_argument("--duration", type=float, default=None, help="s of sim time (default: "
-                   "until interrupted)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--clock-offset", type=float, default=0.0, help="node clock offset, s")
-    p.add_argument("--drift-ppm", type=float, default=0.0)
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds of sim time (default: until interrupted)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the sensor noise")
+    p.add_argument("--clock-offset", type=float, default=0.0, metavar="S",
+                   help="offset of the node's clock, s")
+    p.add_argument("--drift-ppm", type=float, default=0.0, metavar="PPM",
+                   help="drift of the node's clock, ppm")
     p.add_argument("--ideal", action="store_true", help="no sensor noise, bias or latency")
     p.add_argument("--firmware", choices=("python", "c"), default="python", help="who packs "
                    "the frames: the Python encoder on the DBC or the node's C library (ctypes)")
-    p.add_argument("--loss", type=float, default=0.0, help="frame loss probability")
-    p.add_argument("--garbage", type=float, default=0.0, help="random frames per sample")
-    p.add_argument("--wrong-id", type=float, default=0.0, help="wrong-ID frames per sample")
-    p.add_argument("--truncate", type=float, default=0.0, help="truncated-frame probability")
-    p.add_argument("--reset-every", type=float, default=0.0, help="sender reset period, s")
-    p.add_argument("--reset-at", type=float, action="append", default=[], help="reset at t, s")
-    p.add_argument("--bus-off-at", type=float, action="append", default=[],
-                   help="bus-off at t, s (socketcand)")
-    p.add_argument("--wait-reader", type=float, default=30.0, help="s to wait for the bridge "
-                   "before starting (0 = start at once)")
-    p.add_argument("--record", default=None, help="JSONL file of every sample sent (raw)")
+    p.add_argument("--loss", type=float, default=0.0, metavar="P",
+                   help="probability that a frame is lost, [0, 1]")
+    p.add_argument("--garbage", type=float, default=0.0, metavar="P",
+                   help="probability per sample of a random frame, [0, 1]")
+    p.add_argument("--wrong-id", type=float, default=0.0, metavar="P",
+                   help="probability per sample of a frame with a wrong id, [0, 1]")
+    p.add_argument("--truncate", type=float, default=0.0, metavar="P",
+                   help="probability that a frame is truncated, [0, 1]")
+    p.add_argument("--reset-every", type=float, default=0.0, metavar="S",
+                   help="the sender resets every S seconds (0: never)")
+    p.add_argument("--reset-at", type=float, action="append", default=[], metavar="S",
+                   help="the sender resets at t = S s (repeatable)")
+    p.add_argument("--bus-off-at", type=float, action="append", default=[], metavar="S",
+                   help="bus-off at t = S s (socketcand; repeatable)")
+    p.add_argument("--wait-reader", type=float, default=30.0, metavar="S",
+                   help="seconds to wait for the bridge to open the bus before sending (0: "
+                   "start at once)")
+    p.add_argument("--record", default=None, metavar="FILE",
+                   help="write every sample sent (raw) to this JSONL file")
     return p
 
 

@@ -6,38 +6,37 @@ import math
 from contextlib import contextmanager
 from typing import Any
 
-from cli.common import CliError, add_json_flag, load_object_arg
+from cli.common import Range, add_json_flag, add_object_arg, load_object_arg, number
+
+# the physics commands take any pose the model has: the base must only not tip past vertical
+# (checked with the object: amplitude and nutation together)
+NUTATION = Range(0.0, 90.0, "deg")
+AMPLITUDE = Range(0.0, 180.0, "deg")
+NUTATION_HELP = "nutation theta at the equilibrium phi = 0 for the height of C (C at L cos theta)"
 
 
-def add_object_args(p: Any, amplitude: bool = True) -> None:
-    p.add_argument("--object", required=True,
-                   help="a preset name (see `rockwalk objects`) or a TOML file")
-    p.add_argument("--nutation", required=True, type=float, metavar="DEG",
-                   help="nutation at the equilibrium phi = 0 for the height of C (deg)")
+def add_object_args(p: Any, amplitude: bool = True,
+                    json_keys: tuple[str, ...] | None = None) -> None:
+    add_object_arg(p, default=None)
+    number(p, "--nutation", NUTATION, NUTATION_HELP, required=True)
     if amplitude:
-        p.add_argument("--amplitude", required=True, type=float, metavar="DEG",
-                       help="spin amplitude: released at rest at this spin (deg)")
-    add_json_flag(p)
-
-
-def angle(value: float, name: str, lo: float, hi: float) -> float:
-    """deg -> rad, with a one-line error naming the limit."""
-    if not math.isfinite(value) or not lo < value < hi:
-        raise CliError(f"--{name} {value} deg is outside ({lo:g}, {hi:g}) deg")
-    return math.radians(value)
+        number(p, "--amplitude", AMPLITUDE, "spin amplitude: the object is released at rest at "
+               "this spin (the base must not tip past vertical)", required=True)
+    add_json_flag(p, json_keys)
 
 
 def object_and_pose(args: Any, amplitude: bool = True):
     """(object, nutation rad, amplitude rad | None) from the parsed arguments."""
     obj = load_object_arg(args.object)
-    nut = angle(args.nutation, "nutation", 0.0, 90.0)
-    amp = angle(args.amplitude, "amplitude", 0.0, 180.0) if amplitude else None
+    nut = math.radians(args.nutation)
+    amp = math.radians(args.amplitude) if amplitude else None
     return obj, nut, amp
 
 
 @contextmanager
 def physics_errors():
     """Turn the dynamics' ObjectError/ValueError into a one-line CliError."""
+    from cli.common import CliError
     from dynamics.object import ObjectError
 
     try:

@@ -4,7 +4,31 @@ from __future__ import annotations
 
 import math
 
-from cli.common import CliError, add_json_flag, emit, load_object_arg, parse_xy
+from cli.common import (
+    CliError,
+    Range,
+    add_json_flag,
+    add_object_arg,
+    add_setting_arg,
+    emit,
+    load_object_arg,
+    number,
+    parse_xy,
+)
+from planner.settings import MAX_CABLE_ROBOTS
+
+KEYS = ("setting", "object", "c", "force_at_c_n", "robots", "min_tension_n",
+        "internal_force_n", "residual_n")
+NUTATION = Range(0.0, 90.0, "deg")
+SPIN = Range(-90.0, 90.0, "deg")
+ANGLE = Range(0.0, 180.0, "deg")
+TILT = Range(-90.0, 90.0, "deg")
+ANY_DEG = Range(unit="deg")
+T_MIN = Range(0.0, None, "N", lo_in=True)
+T_MAX = Range(0.0, None, "N")
+
+
+ROBOTS = Range(1, MAX_CABLE_ROBOTS, lo_in=True, hi_in=True, integer=True)
 
 
 def register(sub) -> None:
@@ -12,30 +36,28 @@ def register(sub) -> None:
         "cables",
         help="solve the cable formation holding C: robot positions, tensions, internal force",
     )
-    p.add_argument("--setting", default="dual-quad-cable",
-                   help="single-arm-caging | single-quad-caging | dual-arm-cable | "
-                        "dual-quad-cable (default dual-quad-cable)")
-    p.add_argument("--object", default="large-steel", help="preset name or .toml file")
-    p.add_argument("--nutation", type=float, default=55.0, help="nutation (deg), default 55")
-    p.add_argument("--spin", type=float, default=0.0,
-                   help="spin phi (deg) of the object, momentarily at rest (default 0)")
-    p.add_argument("--angle", type=float, default=None,
-                   help="angle between the two cables of the V (deg); for 3+ robots the "
-                        "aperture of the cone of cables")
-    p.add_argument("--lengths", default=None, help="cable lengths (m), comma separated: "
-                   "one value or one per robot (default 1.0)")
-    p.add_argument("--robots", type=int, default=None, help="number of cable robots "
-                   "(3 = tetrahedron); default 2 for the cable settings")
-    p.add_argument("--kinds", default=None, help="robot kinds for a mixed team, e.g. arm,quad")
-    p.add_argument("--tilt", type=float, default=None,
-                   help="tilt of the formation axis from vertical toward the lean (deg); "
-                        "default: least total tension")
-    p.add_argument("--c", default="0,0", help="horizontal position X,Y of C (m)")
-    p.add_argument("--heading", type=float, default=90.0,
-                   help="heading of the lean direction (deg from world x), default 90")
-    p.add_argument("--t-min", type=float, default=None, help="least cable tension (N)")
-    p.add_argument("--t-max", type=float, default=None, help="largest cable tension (N)")
-    add_json_flag(p)
+    add_setting_arg(p, default="dual-quad-cable")
+    add_object_arg(p)
+    number(p, "--nutation", NUTATION, "nutation theta of the object", default=55.0)
+    number(p, "--spin", SPIN, "spin phi of the object, momentarily at rest", default=0.0)
+    number(p, "--angle", ANGLE, "angle between the two cables of the V; for 3 or more robots "
+           "the aperture of the cone of cables",
+           default_text="the setting's: 76.8 dual-arm-cable, 120 dual-quad-cable")
+    p.add_argument("--lengths", metavar="M[,M...]", help="cable lengths, > 0 m, comma "
+                   "separated: one for every robot or one per robot (default: 1 m each)")
+    number(p, "--robots", ROBOTS, "number of robots (3 on cables: a tetrahedron)",
+           default_text="2 for the cable settings, 1 for caging")
+    p.add_argument("--kinds", metavar="KIND[,KIND...]", help="robot kinds for a mixed team, "
+                   "one per robot, each arm, quad or sim, e.g. arm,quad (default: the "
+                   "setting's)")
+    number(p, "--tilt", TILT, "tilt of the formation axis from vertical toward the lean",
+           default_text="the tilt of least total tension")
+    p.add_argument("--c", default="0,0", metavar="X,Y", help="horizontal position of C (m)")
+    number(p, "--heading", ANY_DEG, "heading of the lean direction, from world x", default=90.0)
+    number(p, "--t-min", T_MIN, "least cable tension", default_text="0.1 N")
+    number(p, "--t-max", T_MAX, "largest cable tension",
+           default_text="per robot kind: arm 98 N, quad 9 N")
+    add_json_flag(p, KEYS)
     p.set_defaults(func=run)
 
 
@@ -46,8 +68,8 @@ def _floats(s: str | None, what: str) -> list[float] | None:
         v = [float(x) for x in s.split(",") if x.strip()]
     except ValueError:
         raise CliError(f"{what}: expected comma-separated numbers, got '{s}'") from None
-    if not v or not all(math.isfinite(x) for x in v):
-        raise CliError(f"{what}: expected finite numbers, got '{s}'")
+    if not v or not all(math.isfinite(x) and x > 0 for x in v):
+        raise CliError(f"{what}: expected numbers > 0, got '{s}'")
     return v
 
 
@@ -62,8 +84,6 @@ def run(args) -> int:
 
     obj = load_object_arg(args.object)
     x, y = parse_xy(args.c)
-    if args.robots is not None and args.robots < 1:
-        raise CliError(f"--robots must be >= 1, got {args.robots} (N = 0 robots cannot hold C)")
     opts = {"angle_deg": args.angle, "lengths": _floats(args.lengths, "--lengths"),
             "n_robots": args.robots, "t_min": args.t_min, "t_max": args.t_max,
             "tilt_deg": args.tilt}

@@ -5,10 +5,13 @@ from __future__ import annotations
 from cli.commands._foundation import add_object_args, object_and_pose, physics_errors
 from cli.common import emit
 
+KEYS = ("oscillates", "reason", "curvature_J_per_rad2", "max_spin_deg", "lowest_spin_deg",
+        "object", "nutation_deg")
+
 
 def register(sub) -> None:
     p = sub.add_parser("check", help="availability of the passive oscillation (Sec. IV-C)")
-    add_object_args(p, amplitude=False)
+    add_object_args(p, amplitude=False, json_keys=KEYS)
     p.set_defaults(func=run)
 
 

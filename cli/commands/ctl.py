@@ -5,17 +5,29 @@ from __future__ import annotations
 
 import math
 
-from cli.common import CliError, add_json_flag, emit, parse_xy
+from cli.common import CliError, Range, add_json_flag, connect, emit, number, parse_xy
+
+COMMANDS = ("start", "stop", "abort", "reset", "status", "heading", "waypoint", "circle",
+            "alive")
+TIMEOUT = Range(0.0, 600.0, "s", hi_in=True)
+ROUTER_HELP = ("the deployment's zenoh router, an endpoint tcp/HOST:PORT (default: $RW_ROUTER, "
+               "else tcp/127.0.0.1:7447)")
 
 
 def register(sub) -> None:
-    p = sub.add_parser("ctl", help="operator control: talk to the running planner")
-    p.add_argument("cmd", choices=["start", "stop", "abort", "reset", "status", "heading",
-                                   "waypoint", "circle", "alive"])
-    p.add_argument("value", nargs="?", help="heading: DEG; waypoint: X,Y (m); circle: R (m)")
-    p.add_argument("--router", default=None,
-                   help="router endpoint (default $RW_ROUTER or tcp/127.0.0.1:7447)")
-    p.add_argument("--timeout", type=float, default=5.0)
+    p = sub.add_parser("ctl", help="operator control: talk to the running planner",
+                       description="Send one command to the running planner (its queryables) "
+                       "and print its answer; exit 1 if the planner refused it. start: walk; "
+                       "stop: stop and raise upright; abort: hold C where it is; reset: back "
+                       "to IDLE after an abort; status: the gait's state; heading DEG, "
+                       "waypoint X,Y (m), circle R (m): guidance; alive: the services that "
+                       "are up.")
+    p.add_argument("cmd", choices=COMMANDS, metavar="COMMAND",
+                   help=", ".join(COMMANDS))
+    p.add_argument("value", nargs="?", metavar="VALUE",
+                   help="heading: DEG (from world x); waypoint: X,Y (m); circle: R (m)")
+    p.add_argument("--router", default=None, metavar="ENDPOINT", help=ROUTER_HELP)
+    number(p, "--timeout", TIMEOUT, "how long to wait for the planner's answer", default=5.0)
     add_json_flag(p)
     p.set_defaults(func=run)
 
@@ -48,17 +60,11 @@ def _args(cmd: str, value: str | None) -> dict:
 
 
 def run(args) -> int:
-    import os
-
-    from services.bus import DEFAULT_ROUTER, Bus, BusConfig, call, open_session
+    from services.bus import Bus, call
     from services.messages import Keys
 
-    router = args.router or os.environ.get("RW_ROUTER") or DEFAULT_ROUTER
     payload = _args(args.cmd, args.value)
-    try:
-        session = open_session(BusConfig(mode="client", connect=[router]), timeout=2.0)
-    except ConnectionError as e:
-        raise CliError(f"{e}; is `rockwalk launch` running?") from None
+    session = connect(args.router)
     try:
         if args.cmd == "alive":
             answer = {"alive": Bus(session).alive(timeout=args.timeout)}

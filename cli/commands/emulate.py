@@ -10,7 +10,18 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from cli.common import CliError, add_json_flag, emit, parse_xy
+from cli.common import CliError, Range, add_json_flag, emit, number, parse_xy
+
+KEYS = ("device", "seconds", "sysid", "client_port", "local_port", "mode", "armed", "position",
+        "thrust_pct", "battery")
+PORT = Range(1, 65535, lo_in=True, hi_in=True, integer=True)
+BIND_PORT = Range(0, 65535, lo_in=True, hi_in=True, integer=True)
+SYSID = Range(1, 254, lo_in=True, hi_in=True, integer=True)
+COUNT = Range(1, 16, lo_in=True, hi_in=True, integer=True)
+SPACING = Range(0.0, None, "m")
+MASS = Range(0.0, None, "kg")
+TWR = Range(1.0, None)
+SECONDS = Range(0.0, None, "s", lo_in=True)
 
 
 def _register_px4(dev: Any) -> None:
@@ -21,30 +32,30 @@ def _register_px4(dev: Any) -> None:
         "its own UDP port to the client's port on 127.0.0.1: connect MAVSDK with "
         "udpin://0.0.0.0:PORT (or udpin://127.0.0.1:PORT).",
     )
-    p.add_argument("--port", type=int, default=14540,
-                   help="the client's UDP port on 127.0.0.1 (MAVSDK listens there; default 14540)")
-    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id 1..254 (default 1)")
-    p.add_argument("--bind-port", type=int, default=0,
-                   help="the emulator's own UDP port (default: any free port)")
-    p.add_argument("--count", type=int, default=1,
-                   help="run N vehicles like PX4 SITL multi-instance: vehicle i sends to "
-                   "PORT+i with system id SYSID+i, parked SPACING m apart along x (default 1)")
-    p.add_argument("--spacing", type=float, default=2.0, help="m between vehicles (default 2)")
+    number(p, "--port", PORT, "the client's UDP port on 127.0.0.1 (MAVSDK listens there)",
+           default=14540, metavar="PORT")
+    number(p, "--sysid", SYSID, "MAVLink system id", default=1)
+    number(p, "--bind-port", BIND_PORT, "the emulator's own UDP port, 0: any free port",
+           default=0, metavar="PORT")
+    number(p, "--count", COUNT, "run N vehicles like PX4 SITL multi-instance: vehicle i sends "
+           "to PORT+i with system id SYSID+i, parked SPACING m apart along x", default=1)
+    number(p, "--spacing", SPACING, "distance between vehicles", default=2.0)
     p.add_argument("--position", default="0,0", metavar="X,Y",
-                   help="start position on the ground in the world frame, m (default 0,0)")
+                   help="start position on the ground in the world frame (m)")
     p.add_argument("--no-gps", action="store_true",
                    help="indoor vehicle: the position estimate needs vision input "
                    "(VISION_POSITION_ESTIMATE/ODOMETRY) once EKF2_EV_CTRL/EKF2_HGT_REF ask for it")
-    p.add_argument("--mass", type=float, default=1.5, help="vehicle mass, kg (default 1.5)")
-    p.add_argument("--thrust-to-weight", type=float, default=5.0,
-                   help="maximum thrust / weight (default 5: hovers at 20 %%)")
+    number(p, "--mass", MASS, "vehicle mass", default=1.5)
+    number(p, "--thrust-to-weight", TWR, "maximum thrust / weight (5: hovers at 20 %%)",
+           default=5.0, metavar="RATIO")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a PX4 parameter at boot, e.g. --param COM_OF_LOSS_T=0.5 (repeatable)")
-    p.add_argument("--duration", type=float, default=0.0,
-                   help="stop after this many seconds (default: run until Ctrl-C)")
-    p.add_argument("--status-every", type=float, default=0.0,
-                   help="print a status line on stderr every N seconds (default off)")
-    add_json_flag(p)
+    number(p, "--duration", SECONDS, "stop after this many seconds, 0: run until Ctrl-C",
+           default=0.0)
+    number(p, "--status-every", SECONDS, "print a status line on stderr every S seconds, "
+           "0: never", default=0.0)
+    add_json_flag(p, KEYS, note="; with --count > 1 the vehicles' keys are in a list, "
+                  "vehicles")
     p.set_defaults(func=run_px4)
 
 
@@ -88,18 +99,11 @@ def run_px4(args: Any) -> int:
     from sim.px4_emulator import MultirotorParams, Px4Fleet
     from sim.px4_emulator.multirotor import G
 
-    if not 1 <= args.port <= 65535:
-        raise CliError(f"--port must be 1..65535, got {args.port}")
-    if not 0 <= args.bind_port <= 65535 or args.bind_port == args.port:
-        raise CliError("--bind-port must be 0..65535 and differ from --port")
-    if not 1 <= args.sysid <= 254:
-        raise CliError(f"--sysid must be 1..254, got {args.sysid}")
-    if not args.mass > 0 or not args.thrust_to_weight > 1.0:
-        raise CliError("--mass must be > 0 and --thrust-to-weight > 1")
+    if args.bind_port == args.port:
+        raise CliError("--bind-port must differ from --port")
     x, y = parse_xy(args.position)
-    if not 1 <= args.count <= 16 or args.sysid + args.count - 1 > 254 or \
-            args.port + args.count - 1 > 65535:
-        raise CliError("--count must be 1..16 with SYSID+COUNT-1 <= 254 and PORT+COUNT-1 <= 65535")
+    if args.sysid + args.count - 1 > 254 or args.port + args.count - 1 > 65535:
+        raise CliError("--count: SYSID+COUNT-1 must be <= 254 and PORT+COUNT-1 <= 65535")
     if args.count > 1 and args.bind_port:
         raise CliError("--bind-port works with a single vehicle only")
     params = MultirotorParams(mass=args.mass, max_thrust_n=args.thrust_to_weight * args.mass * G)

@@ -11,7 +11,9 @@ import sys
 import time
 from typing import Any
 
-from cli.common import CliError, add_json_flag, emit
+from cli.common import CliError, Range, add_json_flag, emit, number
+
+SECONDS = Range(0.0, None, "s", lo_in=True)
 
 
 def _device_parsers(sub: Any) -> Any:
@@ -46,19 +48,18 @@ def register(sub: Any) -> None:
         "stops, setTcp, watchdog, stopScript) and dashboard clients work against it.",
     )
     p.add_argument("--host", default="127.0.0.1",
-                   help="address to listen on (default 127.0.0.1; loopback only in tests)")
+                   help="address to listen on (loopback only in tests)")
     p.add_argument("--model", default="ur10", choices=["ur10", "ur10e"],
-                   help="arm kinematics and limits (default ur10)")
+                   help="arm kinematics and limits")
     p.add_argument("--controller-version", default="5.11.1.108318", metavar="M.m.b.build",
                    help="what the RTDE 'v' request answers; 5.x: ur_rtde runs at 500 Hz, "
-                   "3.x: 125 Hz (default 5.11.1.108318)")
-    p.add_argument("--unlock-delay", type=float, default=5.0,
-                   help="s after a protective stop before the dashboard may unlock it "
-                   "(a real UR: 5)")
-    p.add_argument("--duration", type=float, default=0.0,
-                   help="stop after this many seconds (default: run until Ctrl-C)")
-    p.add_argument("--status-every", type=float, default=0.0,
-                   help="print a status line on stderr every N seconds (default off)")
+                   "3.x: 125 Hz")
+    number(p, "--unlock-delay", SECONDS, "seconds after a protective stop before the "
+           "dashboard may unlock it (a real UR: 5)", default=5.0)
+    number(p, "--duration", SECONDS, "stop after this many seconds, 0: run until Ctrl-C",
+           default=0.0)
+    number(p, "--status-every", SECONDS, "print a status line on stderr every S seconds, "
+           "0: never", default=0.0)
     add_json_flag(p)
     p.set_defaults(func=run_ur)
 
@@ -77,8 +78,6 @@ def run_ur(args: Any) -> int:
     from sim.ur_emulator import URControllerEmulator
 
     version = _version(args.controller_version)
-    if args.unlock_delay < 0 or args.duration < 0 or args.status_every < 0:
-        raise CliError("--unlock-delay, --duration and --status-every must be >= 0")
     emu = URControllerEmulator(host=args.host, model=args.model, controller_version=version,
                                unlock_delay_s=args.unlock_delay)
     try:

@@ -7,7 +7,14 @@ import json
 import sys
 import threading
 
-from cli.common import CliError, add_json_flag, emit
+from cli.common import CliError, Range, add_json_flag, emit, number
+
+LISTEN_KEYS = ("state", "ok", "interface", "channel", "node_id", "samples", "gaps", "crc",
+               "samples_per_s")
+PORT = Range(1, 65535, lo_in=True, hi_in=True, integer=True)
+NODE_ID = Range(0, 15, lo_in=True, hi_in=True, integer=True)
+RATE = Range(0.0, 1000.0, "Hz", hi_in=True)
+DURATION = Range(0.0, 86400.0, "s", hi_in=True)
 
 
 def register(sub) -> None:
@@ -19,23 +26,30 @@ def register(sub) -> None:
     p.set_defaults(func=run_emulate)
 
     q = sub.add_parser("imu-listen", help="read the IMU node through python-can and print the "
-                       "bridge's health (socketcan can0 in the field)")
-    q.add_argument("--interface", default="socketcan", help="python-can interface: socketcan, "
-                   "slcan, socketcand, ...")
-    q.add_argument("--channel", default="can0", help="can0, /dev/ttyACM0, a socketcand bus")
-    q.add_argument("--host", default=None, help="socketcand host")
-    q.add_argument("--port", type=int, default=None, help="socketcand port")
-    q.add_argument("--node-id", type=int, default=0)
-    q.add_argument("--rate", type=float, default=200.0, help="nominal samples/s of the node")
-    q.add_argument("--duration", type=float, default=5.0, help="s to listen")
+                       "bridge's health (socketcan can0 in the field)",
+                       description="Open the IMU node's CAN bus as the IMU bridge service does "
+                       "and listen for DURATION; exit 1 if no sample arrived. A bus that "
+                       "cannot be opened yet (no socketcand, interface down) is retried.")
+    q.add_argument("--interface", default="socketcan", metavar="INTERFACE",
+                   help="python-can interface: socketcan, slcan, socketcand, ... (python-can's "
+                        "list; a wrong name is an error at once)")
+    q.add_argument("--channel", default="can0",
+                   help="can0 (socketcan), /dev/ttyACM0 (slcan), the socketcand bus name")
+    q.add_argument("--host", default=None, help="socketcand host (default: 127.0.0.1)")
+    number(q, "--port", PORT, "socketcand TCP port", default_text="29536", metavar="PORT")
+    number(q, "--node-id", NODE_ID, "the IMU node's id on the bus", default=0)
+    number(q, "--rate", RATE, "nominal sample rate of the node", default=200.0)
+    number(q, "--duration", DURATION, "how long to listen", default=5.0)
     q.add_argument("--samples", action="store_true", help="print every sample as a JSON line")
-    add_json_flag(q)
+    add_json_flag(q, LISTEN_KEYS)
     q.set_defaults(func=run_listen)
 
 
 def run_emulate(args) -> int:
     from sim.imu_node_emulator import run_from_args
 
+    if not 0 <= args.port <= 65535:
+        raise CliError(f"--port must be in 0..65535 (0: any free port), got {args.port}")
     try:
         stats = run_from_args(args, out=sys.stdout)
     except (ValueError, TimeoutError, OSError) as e:
@@ -48,6 +62,8 @@ def run_listen(args) -> int:
     from firmware_bridge.imu_can import BridgeConfig, ImuBridge
 
     opts = {}
+    if args.interface != "socketcand" and (args.host or args.port):
+        raise CliError("--host and --port are for --interface socketcand")
     if args.interface == "socketcand":
         opts = {"host": args.host or "127.0.0.1", "port": args.port or 29536}
     elif args.interface == "slcan":

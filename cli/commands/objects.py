@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from cli.common import add_json_flag, emit
 
+KEYS = ("objects",)
+
 
 def register(sub) -> None:
-    p = sub.add_parser("objects", help="list the object presets (DESIGN.md §7)")
-    add_json_flag(p)
+    p = sub.add_parser("objects", help="list the object presets (the names --object takes)")
+    add_json_flag(p, KEYS)
     p.set_defaults(func=run)
 
 

@@ -5,12 +5,16 @@ from __future__ import annotations
 from cli.commands._foundation import add_object_args, object_and_pose, physics_errors
 from cli.common import emit
 
+KEYS = ("period_s", "method", "linearized_period_s", "object", "nutation_deg",
+        "amplitude_deg")
+
 
 def register(sub) -> None:
     p = sub.add_parser("period", help="period of free rocking with C fixed (Sec. IV-A)")
-    add_object_args(p)
+    add_object_args(p, json_keys=KEYS)
     p.add_argument("--method", choices=("sim", "quadrature"), default="sim",
-                   help="simulation of the DAE (event times) or energy quadrature")
+                   help="sim: the DAE simulated to its event times; quadrature: the energy "
+                        "integral")
     p.set_defaults(func=run)
 
 

@@ -5,15 +5,20 @@ from __future__ import annotations
 import math
 
 from cli.commands._foundation import add_object_args, object_and_pose, physics_errors
-from cli.common import CliError, emit
+from cli.common import Range, emit, number
+
+KEYS = ("forward_per_step_m", "speed_m_s", "period_s", "tilt_m", "precession_deg",
+        "amplitude_end_deg", "chord_m", "forward_compass_m", "object", "nutation_deg",
+        "amplitude_deg", "loss")
+LOSS = Range(0.0, 1.0)
 
 
 def register(sub) -> None:
     p = sub.add_parser("predict", help="tilt, precession, forward distance per step, speed "
                        "(Sec. VII-F1)")
-    add_object_args(p)
-    p.add_argument("--loss", required=True, type=float, metavar="FRACTION",
-                   help="fraction of the oscillation energy lost per step, e.g. 0.04")
+    add_object_args(p, json_keys=KEYS)
+    number(p, "--loss", LOSS, "fraction of the oscillation energy lost per step, e.g. 0.04",
+           metavar="FRACTION", required=True)
     p.set_defaults(func=run)
 
 
@@ -21,8 +26,6 @@ def run(args) -> int:
     from dynamics.predict import predict
 
     obj, nut, amp = object_and_pose(args)
-    if not math.isfinite(args.loss) or not 0.0 < args.loss < 1.0:
-        raise CliError(f"--loss {args.loss} is outside (0, 1): give a fraction such as 0.04")
     with physics_errors():
         p = predict(obj, nut, amp, args.loss)
     emit({"forward_per_step_m": p.forward_per_step, "speed_m_s": p.speed,

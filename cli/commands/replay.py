@@ -3,41 +3,36 @@ log on zenoh, time-scaled, to re-run the estimator and planner against recorded 
 
 from __future__ import annotations
 
-from pathlib import Path
+from cli.common import Range, add_json_flag, connect, emit, mcap_arg, number
 
-from cli.common import CliError, add_json_flag, emit
+KEYS = ("messages", "topics", "wall_s", "speed")
+SPEED = Range(0.0, 1000.0, hi_in=True)
 
 
 def register(sub) -> None:
+    from cli.commands.ctl import ROUTER_HELP
+
     p = sub.add_parser("replay", help="republish a run's log on the bus (time-scaled)")
-    p.add_argument("log", help="the run's MCAP file")
-    p.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast)")
-    p.add_argument("--topics", nargs="+", metavar="PREFIX",
+    p.add_argument("log", metavar="RUN.mcap", help="the run's MCAP file")
+    number(p, "--speed", SPEED, "time scale: 2 replays twice as fast", default=1.0,
+           metavar="FACTOR")
+    t = p.add_mutually_exclusive_group()
+    t.add_argument("--topics", nargs="+", metavar="PREFIX",
                    help="key prefixes to replay (default: sensors, robot states, sim truth)")
-    p.add_argument("--all", action="store_true", help="replay every rw/** message")
+    t.add_argument("--all", action="store_true", help="replay every rw/** message")
     p.add_argument("--restamp", action="store_true",
                    help="shift t_meas to the replay's clock (for staleness checks)")
-    p.add_argument("--router", help="router endpoint (default $RW_ROUTER or tcp/127.0.0.1:7447)")
-    add_json_flag(p)
+    p.add_argument("--router", metavar="ENDPOINT", help=ROUTER_HELP)
+    add_json_flag(p, KEYS)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    import os
-
     from analysis.replay import INPUTS, replay
-    from services.bus import DEFAULT_ROUTER, Bus, BusConfig, open_session
+    from services.bus import Bus
 
-    path = Path(args.log)
-    if not path.is_file():
-        raise CliError(f"{path} does not exist")
-    if not args.speed > 0:
-        raise CliError("--speed must be > 0")
-    router = args.router or os.environ.get("RW_ROUTER") or DEFAULT_ROUTER
-    try:
-        bus = Bus(open_session(BusConfig(mode="client", connect=[router]), timeout=3.0), "replay")
-    except ConnectionError as e:
-        raise CliError(str(e)) from None
+    path = mcap_arg(args.log)
+    bus = Bus(connect(args.router, timeout=3.0), "replay")
     topics = None if args.all else (tuple(args.topics) if args.topics else INPUTS)
     try:
         res = replay(path, lambda k, d: bus.put_raw(k, d), args.speed, topics, args.restamp)

@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
-from cli.common import CliError
+from cli.common import CliError, add_json_flag, emit
+
+KEYS = ("config", "service", "kind", "backend", "robot_type", "robot_id", "valid")
 
 
 def register(sub) -> None:
     p = sub.add_parser("service", help="run one service of a deployment in this process")
-    p.add_argument("name", help="the service's name in the deployment file ([services.NAME])")
-    p.add_argument("--config", required=True, help="deployment TOML file")
+    p.add_argument("name", metavar="NAME",
+                   help="the service's name in the deployment file ([services.NAME])")
+    p.add_argument("--config", required=True, metavar="CONFIG", help="deployment TOML file")
     p.add_argument("--check", action="store_true",
-                   help="only validate the deployment file and the service's section; exit 0 "
-                        "if it would start")
+                   help="only validate the whole deployment file (every section) and that "
+                        "NAME is in it; exit 0 if the service would start")
+    add_json_flag(p, KEYS, note="; with --check")
     p.set_defaults(func=run)
 
 
@@ -26,8 +30,13 @@ def run(args) -> int:
 
             svc = load_deployment(args.config).service(args.name)
             service_class(svc.kind)
-            print(f"{args.config}: service '{args.name}' ({svc.kind}"
-                  f"{', ' + svc.robot_type if svc.robot_type else ''}) is valid")
+            if args.json:
+                emit({"config": str(args.config), "service": args.name, "kind": svc.kind,
+                      "backend": svc.backend, "robot_type": svc.robot_type,
+                      "robot_id": svc.robot_id, "valid": True}, True)
+            else:
+                print(f"{args.config}: service '{args.name}' ({svc.kind}"
+                      f"{', ' + svc.robot_type if svc.robot_type else ''}) is valid")
             return 0
         return run_service(args.config, args.name)
     except (ConfigError, ConnectionError) as e:

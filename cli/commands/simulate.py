@@ -3,63 +3,83 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
-from cli.common import CliError, add_json_flag, emit, load_object_arg, parse_xy, progress
+from cli.common import (
+    CliError,
+    Parser,
+    Range,
+    add_json_flag,
+    add_object_arg,
+    add_setting_arg,
+    emit,
+    load_object_arg,
+    number,
+    parse_xy,
+    plots_dir,
+    progress,
+)
 
-SETTINGS = ("single-arm-caging", "single-quad-caging", "dual-arm-cable", "dual-quad-cable")
 KEYS = ("steps", "net_forward_m", "forward_per_step_m", "speed_m_s", "amplitude_deg_mean",
         "amplitude_deg_std", "energy_error_rel_rms", "heading_error_deg_max", "fell", "phases",
         "realtime_factor")
+# the gait's envelope (planner.gait.GaitConfig.validate): the nutation above the upright pose
+# (3 deg) and below 80 deg, the amplitude below 75 deg
+STEPS = Range(1, None, lo_in=True, integer=True)
+NUTATION = Range(3.0, 80.0, "deg")
+AMPLITUDE = Range(0.0, 75.0, "deg")
+LOSS = Range(0.0, 0.9, lo_in=True)
+ANY_DEG = Range(unit="deg")
+RADIUS = Range(0.0, None, "m")
+LATENCY = Range(0.0, None, "ms", lo_in=True)
+TILT_TIME = Range(0.0, None, "s")
+FRICTION = Range(0.0, None)
+SEED = Range(integer=True)
 
 
-def register(sub) -> None:
-    p = sub.add_parser("simulate", help="closed-loop rock-and-walk simulation (gait + 3D DAE)")
-    p.add_argument("--setting", default="single-arm-caging", choices=SETTINGS)
-    p.add_argument("--object", default="large-steel", help="preset name or .toml file")
-    p.add_argument("--nutation", type=float, default=20.0, help="nutation target (deg)")
-    p.add_argument("--amplitude", type=float, default=40.0, help="spin amplitude (deg)")
-    p.add_argument("--steps", type=int, default=300, help="walking steps")
-    p.add_argument("--loss", type=float, default=0.04,
-                   help="fraction of the oscillation energy lost per free step")
+def add_arguments(p) -> None:
+    """The options of `rockwalk simulate` (also the source of `table`'s simulate arguments)."""
+    add_setting_arg(p)
+    add_object_arg(p)
+    number(p, "--nutation", NUTATION, "nutation target theta at phi = 0", default=20.0)
+    number(p, "--amplitude", AMPLITUDE, "spin amplitude the gait walks at", default=40.0)
+    number(p, "--steps", STEPS, "walking steps", default=300)
+    number(p, "--loss", LOSS, "fraction of the oscillation energy lost per free step",
+           default=0.04, metavar="FRACTION")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--heading", type=float, help="hold this heading (deg, world x = 0)")
-    g.add_argument("--waypoint", help="walk to X,Y (m) and stop there")
-    g.add_argument("--circle", type=float, help="follow a circle of this radius (m)")
+    number(g, "--heading", ANY_DEG, "hold this heading (from world x, counter-clockwise)",
+           default_text="the heading of travel when the walk begins")
+    g.add_argument("--waypoint", metavar="X,Y", help="walk to X,Y (m) and stop there")
+    number(g, "--circle", RADIUS, "follow a circle of this radius")
     p.add_argument("--noise", action="store_true", help="IMU-grade noise on the state")
     p.add_argument("--estimator", nargs="?", const="fused", default=None,
                    choices=("fused", "imu_only", "mocap_only"),
                    help="close the gait through the estimator on emulated IMU and mocap "
-                        "(default fused)")
-    p.add_argument("--latency-ms", type=float, default=0.0, help="actuation latency (ms)")
+                        "(the flag alone: fused) (default: the true state)")
+    number(p, "--latency-ms", LATENCY, "actuation latency", default=0.0)
     p.add_argument("--tilt-mode", default="model", choices=("model", "y_g"),
                    help="tilt along the model's steepest pumping, or along y_g as the paper")
-    p.add_argument("--tilt-time", type=float, default=0.2, help="shortest tilt duration (s)")
-    p.add_argument("--friction", type=float, default=0.5, help="friction coefficient at G")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--plots", help="write the plots (PNG) into this directory")
-    add_json_flag(p)
+    number(p, "--tilt-time", TILT_TIME, "shortest tilt duration", default=0.2)
+    number(p, "--friction", FRICTION, "friction coefficient at G", default=0.5, metavar="MU")
+    number(p, "--seed", SEED, "seed of the noise", default=0)
+    p.add_argument("--plots", metavar="DIR",
+                   help="also write the plots (PNG) into this directory (made if missing)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="closed-loop rock-and-walk simulation (gait + 3D DAE)")
+    add_arguments(p)
+    add_json_flag(p, KEYS)
     p.set_defaults(func=run)
 
 
-def _check(args) -> None:
-    if args.steps < 1:
-        raise CliError(f"--steps must be >= 1, got {args.steps}")
-    if not 0.0 < args.nutation < 80.0:
-        raise CliError(f"--nutation must be in (0, 80) deg, got {args.nutation}")
-    if not 0.0 < args.amplitude < 75.0:
-        raise CliError(f"--amplitude must be in (0, 75) deg, got {args.amplitude}")
-    if not 0.0 <= args.loss < 0.9:
-        raise CliError(f"--loss must be in [0, 0.9), got {args.loss}")
-    if args.latency_ms < 0:
-        raise CliError(f"--latency-ms must be >= 0, got {args.latency_ms}")
-    if args.circle is not None and not args.circle > 0:
-        raise CliError(f"--circle radius must be > 0, got {args.circle}")
-    for name in ("heading", "circle", "tilt_time", "friction"):
-        v = getattr(args, name)
-        if v is not None and not math.isfinite(v):
-            raise CliError(f"--{name.replace('_', '-')} must be finite")
+def simulate_args(argv: list[str]):
+    """The arguments of `rockwalk simulate ARGV`, defaults included, from simulate's own parser
+    (so a caller such as `table` cannot drift from it)."""
+    p = Parser(prog="rockwalk simulate")
+    add_arguments(p)
+    add_json_flag(p, KEYS)
+    return p.parse_args(argv)
 
 
 def simulate(args, show_progress: bool = True):
@@ -67,8 +87,16 @@ def simulate(args, show_progress: bool = True):
     from planner.gait import GaitConfig
     from sim.closedloop import ClosedLoopSim, SimConfig
 
-    _check(args)
     obj = load_object_arg(args.object)
+    if args.plots:
+        plots_dir(args.plots)
+    guidance = None
+    if args.heading is not None:
+        guidance = {"heading": args.heading}
+    elif args.waypoint is not None:
+        guidance = {"waypoint": parse_xy(args.waypoint)}
+    elif args.circle is not None:
+        guidance = {"circle": args.circle}
     try:
         gcfg = GaitConfig(nutation=args.nutation, amplitude=args.amplitude, loss_guess=args.loss,
                           tilt_mode=args.tilt_mode, tilt_time=args.tilt_time,
@@ -83,13 +111,6 @@ def simulate(args, show_progress: bool = True):
         sim = ClosedLoopSim(obj, gcfg, scfg, observer=observer)
     except ValueError as e:
         raise CliError(str(e)) from None
-    guidance = None
-    if args.heading is not None:
-        guidance = {"heading": args.heading}
-    elif args.waypoint is not None:
-        guidance = {"waypoint": parse_xy(args.waypoint)}
-    elif args.circle is not None:
-        guidance = {"circle": args.circle}
     with progress(show_progress) as bar:
         task = bar.add_task(f"{obj.name} walking", total=args.steps)
         res = sim.run(args.steps, guidance=guidance,

@@ -7,10 +7,13 @@ import math
 from cli.commands._foundation import add_object_args, object_and_pose, physics_errors
 from cli.common import emit
 
+KEYS = ("arc_length_m", "chord_m", "heading_change_deg", "annulus_inner_m",
+        "annulus_outer_m", "object", "nutation_deg", "amplitude_deg")
+
 
 def register(sub) -> None:
     p = sub.add_parser("step", help="path of G over one step, annulus of G (Sec. IV-B)")
-    add_object_args(p)
+    add_object_args(p, json_keys=KEYS)
     p.set_defaults(func=run)
 
 

@@ -5,31 +5,54 @@ from __future__ import annotations
 
 import math
 
-from cli.common import CliError, add_json_flag, emit, load_object_arg, progress
+from cli.common import (
+    CliError,
+    Range,
+    add_json_flag,
+    add_object_arg,
+    add_setting_arg,
+    emit,
+    load_object_arg,
+    number,
+    progress,
+)
+
+KEYS = ("setting", "object", "nutation_deg", "tilts_m", "energy_gain_j", "fit",
+        "min_tension_n", "max_tension_n", "slack_events", "slip_events", "liftoff_events",
+        "max_slip_speed_m_s", "a_max_left", "a_max_right", "peak_accel", "tilt_durations_s")
+NUTATION = Range(0.0, 90.0, "deg")
+ANGLE = Range(0.0, 180.0, "deg")
+MU = Range(0.0, None)
+PRE_TILT = Range(0.0, None, "m", lo_in=True)
+TILT_TIME = Range(0.0, None, "s")
+ACCEL_FACTOR = Range(0.0, None)
 
 
 def register(sub) -> None:
     p = sub.add_parser("surrogate", help="tilt sweep in the pymunk planar surrogate: energy "
                        "per tilt, tensions, slack, slip")
-    p.add_argument("--setting", default="dual-arm-cable",
-                   help="single-arm-caging | single-quad-caging | dual-arm-cable | "
-                        "dual-quad-cable (default dual-arm-cable)")
-    p.add_argument("--object", default="large-steel", help="preset name or .toml file")
-    p.add_argument("--tilt-sweep", default="0.01:0.10:10",
-                   help="FIRST:LAST:COUNT tilts u (m), evenly spaced (default 0.01:0.10:10)")
-    p.add_argument("--nutation", type=float, default=None,
-                   help="nutation (deg); default per setting (Fig. 12/13: 46.4 dual-arm, 55 "
-                        "dual-quad)")
-    p.add_argument("--angle", type=float, default=None, help="angle between the cables (deg)")
-    p.add_argument("--lengths", default=None, help="cable lengths (m), comma separated")
-    p.add_argument("--mu", type=float, default=0.6, help="friction coefficient at G")
-    p.add_argument("--pre-tilt", type=float, default=0.10,
-                   help="offset of C at the end of the step before the tilt (m)")
-    p.add_argument("--tilt-time", type=float, default=0.6, help="duration of a tilt (s)")
-    p.add_argument("--accel-factor", type=float, default=None,
-                   help="instead of --tilt-time: time each tilt so its peak lateral "
-                        "acceleration is this multiple of the planner's a_max")
-    add_json_flag(p)
+    add_setting_arg(p, default="dual-arm-cable")
+    add_object_arg(p)
+    p.add_argument("--tilt-sweep", default="0.01:0.10:10", metavar="FIRST:LAST:COUNT",
+                   help="tilts u (m), COUNT (2..200) evenly spaced from FIRST to LAST, "
+                        "0 <= FIRST < LAST")
+    number(p, "--nutation", NUTATION, "nutation theta",
+           default_text="the setting's: 30 single-arm-caging, 35 single-quad-caging, 46.4 "
+           "dual-arm-cable (Fig. 12), 55 dual-quad-cable (Fig. 13)")
+    number(p, "--angle", ANGLE, "angle between the cables",
+           default_text="the setting's: 76.8 dual-arm-cable, 120 dual-quad-cable")
+    p.add_argument("--lengths", metavar="M[,M...]", help="cable lengths, > 0 m, comma "
+                   "separated: one for every robot or one per robot (default: 1 m each)")
+    number(p, "--mu", MU, "friction coefficient at G", default=0.6, metavar="MU")
+    number(p, "--pre-tilt", PRE_TILT, "offset of C at the end of the step, before the tilt",
+           default=0.10)
+    t = p.add_mutually_exclusive_group()
+    number(t, "--tilt-time", TILT_TIME, "duration of every tilt (give this or --accel-factor)",
+           default=0.6)
+    number(t, "--accel-factor", ACCEL_FACTOR, "time each tilt instead so that its peak "
+           "lateral acceleration is this multiple of the planner's a_max (give this or "
+           "--tilt-time)", metavar="FACTOR")
+    add_json_flag(p, KEYS)
     p.set_defaults(func=run)
 
 
@@ -64,8 +87,8 @@ def run(args) -> int:
         except ValueError:
             raise CliError(f"--lengths: expected comma-separated numbers, got '{args.lengths}'"
                            ) from None
-    if args.accel_factor is not None and not args.accel_factor > 0:
-        raise CliError(f"--accel-factor must be > 0, got {args.accel_factor}")
+        if not all(math.isfinite(v) and v > 0 for v in lengths):
+            raise CliError(f"--lengths: expected numbers > 0, got '{args.lengths}'")
     cfg = SurrogateConfig(setting=args.setting, nutation_deg=args.nutation,
                           angle_deg=args.angle, lengths=lengths, mu=args.mu,
                           pre_tilt=args.pre_tilt, tilt_time=args.tilt_time)

@@ -3,9 +3,14 @@ closed-loop simulation, side by side with the paper's measured figures."""
 
 from __future__ import annotations
 
-import argparse
+from cli.commands.simulate import AMPLITUDE, LOSS, simulate, simulate_args
+from cli.common import Range, add_json_flag, emit, number, progress
 
-from cli.common import CliError, add_json_flag, emit, progress
+KEYS = ("rows", "eq7_fit")
+ROW_KEYS = ("object", "nutation_deg", "loss", "steps", "sim_forward_per_step_cm",
+            "sim_amplitude_deg", "sim_amplitude_std_deg", "sim_net_forward_m", "fell",
+            "paper_forward_per_step_cm")
+STEPS = Range(2, None, lo_in=True, integer=True)
 
 # Fig. 9(c): (object, nutation deg) -> (net forward per step cm, amplitude deg mean, std)
 PAPER = {
@@ -22,21 +27,21 @@ MOAI = ("moai", 15.0, 20.0, 0.15, 4.1)
 
 def register(sub) -> None:
     p = sub.add_parser("table", help="Fig. 9(c) table from simulation next to the paper's")
-    p.add_argument("--steps", type=int, default=60, help="walking steps per row")
-    p.add_argument("--loss", type=float, default=0.04, help="energy loss per free step")
-    p.add_argument("--amplitude", type=float, default=40.0, help="spin amplitude (deg)")
+    number(p, "--steps", STEPS, "walking steps per row (each row is a `rockwalk simulate`)",
+           default=60)
+    number(p, "--loss", LOSS, "fraction of the oscillation energy lost per free step (the "
+           "moai row: 0.15, as the paper's prediction)", default=0.04, metavar="FRACTION")
+    number(p, "--amplitude", AMPLITUDE, "spin amplitude the gait walks at (the moai row: 20)",
+           default=40.0)
     p.add_argument("--no-moai", action="store_true", help="leave the moai row out")
-    add_json_flag(p)
+    add_json_flag(p, KEYS)
     p.set_defaults(func=run)
 
 
 def _row(obj: str, nutation: float, amplitude: float, loss: float, steps: int) -> dict:
-    from cli.commands.simulate import simulate
-
-    ns = argparse.Namespace(setting="single-arm-caging", object=obj, nutation=nutation,
-                            amplitude=amplitude, steps=steps, loss=loss, heading=None,
-                            waypoint=None, circle=None, noise=False, latency_ms=0.0,
-                            tilt_mode="model", tilt_time=0.2, friction=0.5, seed=0, plots=None)
+    ns = simulate_args(["--setting", "single-arm-caging", "--object", obj,
+                        "--nutation", repr(nutation), "--amplitude", repr(amplitude),
+                        "--steps", str(steps), "--loss", repr(loss)])
     _, res = simulate(ns, show_progress=False)
     s = res.summary
     return {"object": obj, "nutation_deg": nutation, "loss": loss, "steps": s["steps"],
@@ -63,13 +68,11 @@ def eq7_fits() -> list[dict]:
 
 
 def run(args) -> int:
-    if args.steps < 2:
-        raise CliError(f"--steps must be >= 2, got {args.steps}")
     rows = []
     cases = [("large-steel", 20.0), ("large-steel", 25.0), ("large-steel", 30.0),
              ("medium-steel", 20.0), ("medium-steel", 25.0), ("medium-steel", 30.0),
              ("small-steel", 20.0), ("small-steel", 25.0), ("small-steel", 30.0)]
-    with progress(True) as bar:
+    with progress(not args.json) as bar:
         task = bar.add_task("Fig. 9(c) rows", total=len(cases) + (0 if args.no_moai else 1))
         for obj, nut in cases:
             r = _row(obj, nut, args.amplitude, args.loss, args.steps)
