@@ -84,12 +84,12 @@ def simulate_args(argv: list[str]):
 
 def simulate(args, show_progress: bool = True):
     """Run one closed-loop simulation from parsed arguments; returns (sim, result)."""
-    from planner.gait import GaitConfig
-    from sim.closedloop import ClosedLoopSim, SimConfig
-
     obj = load_object_arg(args.object)
     if args.plots:
         plots_dir(args.plots)
+    from planner.gait import GaitConfig
+    from sim.closedloop import ClosedLoopSim, SimConfig
+
     guidance = None
     if args.heading is not None:
         guidance = {"heading": args.heading}

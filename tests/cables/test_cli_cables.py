@@ -46,9 +46,9 @@ def test_tetrahedron_and_table(capsys):
 
 
 def test_errors_are_one_line(capsys):
-    for argv, msg in [(["--robots", "0"], "N = 0"),
+    for argv, msg in [(["--robots", "0"], "--robots: must be in [1, 16]"),
                       (["--robots", "3", "--lengths", "1.0,1.1"], "give 1 or 3"),
-                      (["--lengths=1.0,-2"], "cable_length must be > 0"),
+                      (["--lengths=1.0,-2"], "--lengths: expected numbers > 0"),
                       (["--angle", "178"], "too flat"),
                       (["--setting", "single-arm-caging", "--nutation", "95"], "nutation"),
                       (["--object", "nonesuch"], "unknown object")]:

@@ -66,3 +66,62 @@ def test_sitl_runs_each_setting_on_its_own_robots_unless_told(tmp_path):
     own = tmp_path / "my-lab.toml"
     own.write_text((CONFIGS / "single-arm-caging.toml").read_text())
     assert deployment_for(str(own), "auto") == (own, None)
+
+
+@pytest.mark.parametrize("body, section, key, near", [
+    ('[gait]\namplitud = 30.0\n', "[gait]", "amplitud", "amplitude"),
+    ('[gait]\nlookahead_time = 0.3\n', "[gait]", "lookahead_time", "lookahead"),
+    ('[deployment]\nsettng = "dual-arm-cable"\n', "[deployment]", "settng", "setting"),
+    ('[deployment]\nteam = { angel_deg = 90.0 }\n', "[deployment.team]", "angel_deg",
+     "angle_deg"),
+    ('[bus]\nrouterr = "tcp/127.0.0.1:7447"\n', "[bus]", "routerr", "router"),
+    ('[services.p]\nkind = "planner"\nparams = { stale_ss = 1.0 }\n',
+     "[services.p.params]", "stale_ss", "stale_s"),
+    ('[services.p]\nkind = "planner"\nparams = { flight = { slack = 0.1 } }\n',
+     "[services.p.params.flight]", "slack", "slack_m"),
+    ('[services.e]\nkind = "estimator"\nbackend = "filter"\nparams = { config = '
+     '{ gyro_nois = 0.1 } }\n', "[services.e.params.config]", "gyro_nois", "gyro_noise"),
+    ('[services.s]\nkind = "sim"\nparams = { mocap = { rat = 100.0 } }\n',
+     "[services.s.params.mocap]", "rat", "rate"),
+    ('[services.l]\nkind = "logger"\nparms = { out = "x.mcap" }\n', "[services.l]", "parms",
+     "params"),
+])
+def test_an_unknown_key_names_file_section_key_and_the_close_match(tmp_path, body, section,
+                                                                     key, near):
+    p = tmp_path / "d.toml"
+    p.write_text(body + ('[services.r]\nkind = "router"\n' if "[services." not in body else ""))
+    with pytest.raises(ConfigError) as e:
+        load_deployment(p)
+    assert str(e.value) == f"{p}: {section} has no key '{key}' (did you mean '{near}'?)"
+
+
+def test_a_key_without_a_close_match_lists_the_section_keys(tmp_path):
+    p = tmp_path / "d.toml"
+    p.write_text('[bus]\nqqq = 1\n[services.r]\nkind = "router"\n')
+    with pytest.raises(ConfigError, match=r"\[bus\] has no key 'qqq'; its keys: router, mode"):
+        load_deployment(p)
+
+
+@pytest.mark.parametrize("gait, msg", [
+    ('amplitude = "big"', "gait.amplitude: expected `float`, got `str`"),
+    ("amplitude = 90.0", "gait.amplitude must be in (0, 75) deg, got 90.0"),
+    ('tilt_mode = "sideways"', "gait.tilt_mode must be 'model' or 'y_g'"),
+    ("poles = [0.5, 0.5]", "gait.poles: expected `array` of length 3"),
+])
+def test_gait_values_are_checked_at_load(tmp_path, gait, msg):
+    """[gait] as planner.gait.GaitConfig takes it: types and the gait's own limits, at load
+    (so `service --check` and every service's start say it, not the planner's first step)."""
+    p = tmp_path / "d.toml"
+    p.write_text(f'[gait]\n{gait}\n[services.r]\nkind = "router"\n')
+    with pytest.raises(ConfigError) as e:
+        load_deployment(p)
+    assert str(e.value).startswith(f"{p}: {msg}")
+
+
+def test_the_team_schema_is_the_planners():
+    import msgspec
+
+    from planner.allocation import TEAM_OPTIONS
+    from services.config import TeamSection
+
+    assert tuple(f.name for f in msgspec.structs.fields(TeamSection)) == TEAM_OPTIONS

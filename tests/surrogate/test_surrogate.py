@@ -152,7 +152,7 @@ def test_cli_surrogate_json(capsys):
     for argv, msg in [(["--tilt-sweep", "0.1:0.01:3"], "FIRST < LAST"),
                       (["--tilt-sweep", "abc"], "FIRST:LAST:COUNT"),
                       (["--tilt-sweep", "0.01:0.1:1"], "COUNT must be >= 2"),
-                      (["--setting", "nope"], "unknown setting")]:
+                      (["--setting", "nope"], "invalid choice")]:
         rc = main(["surrogate", *argv, "--json"])
         o = capsys.readouterr()
         assert rc == 2 and o.out == "" and msg in o.err and o.err.count("\n") == 1
