@@ -69,8 +69,8 @@ def register(sub: Any) -> None:
         reg(dev)
 
     def _usage(_args: Any) -> int:
-        p.print_help()
-        return 2
+        raise CliError(f"which device? one of {', '.join(dev.choices)} (see rockwalk "
+                       "emulate --help)")
 
     p.set_defaults(func=_usage)
 

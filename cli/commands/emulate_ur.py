@@ -23,8 +23,8 @@ def _device_parsers(sub: Any) -> Any:
         dev = emulate.add_subparsers(dest="device", metavar="DEVICE")
 
         def _usage(_args: Any) -> int:
-            emulate.print_help()
-            return 2
+            raise CliError(f"which device? one of {', '.join(dev.choices)} (see rockwalk "
+                           "emulate --help)")
 
         emulate.set_defaults(func=_usage)
         return dev

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 import threading
 
@@ -50,10 +51,16 @@ def run_emulate(args) -> int:
 
     if not 0 <= args.port <= 65535:
         raise CliError(f"--port must be in 0..65535 (0: any free port), got {args.port}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise CliError(f"--duration must be > 0 s, got {args.duration:g}")
+    if not (math.isfinite(args.wait_reader) and args.wait_reader >= 0):
+        raise CliError(f"--wait-reader must be >= 0 s, got {args.wait_reader:g}")
     try:
         stats = run_from_args(args, out=sys.stdout)
-    except (ValueError, TimeoutError, OSError) as e:
+    except (ValueError, TimeoutError) as e:
         raise CliError(str(e)) from None
+    except OSError as e:
+        raise CliError(f"{e.filename + ': ' if e.filename else ''}{e.strerror or e}") from None
     print(json.dumps({"done": True, **stats}), flush=True)
     return 0
 

@@ -25,13 +25,13 @@ KEYS = ("steps", "net_forward_m", "forward_per_step_m", "speed_m_s", "amplitude_
         "realtime_factor")
 # the gait's envelope (planner.gait.GaitConfig.validate): the nutation above the upright pose
 # (3 deg) and below 80 deg, the amplitude below 75 deg
-STEPS = Range(1, None, lo_in=True, integer=True)
+STEPS = Range(1, 100_000, lo_in=True, hi_in=True, integer=True)
 NUTATION = Range(3.0, 80.0, "deg")
 AMPLITUDE = Range(0.0, 75.0, "deg")
 LOSS = Range(0.0, 0.9, lo_in=True)
 ANY_DEG = Range(unit="deg")
 RADIUS = Range(0.0, None, "m")
-LATENCY = Range(0.0, None, "ms", lo_in=True)
+LATENCY = Range(0.0, 1000.0, "ms", lo_in=True, hi_in=True)
 TILT_TIME = Range(0.0, None, "s")
 FRICTION = Range(0.0, None)
 SEED = Range(integer=True)

@@ -25,7 +25,7 @@ ANGLE = Range(0.0, 180.0, "deg")
 MU = Range(0.0, None)
 PRE_TILT = Range(0.0, None, "m", lo_in=True)
 TILT_TIME = Range(0.0, None, "s")
-ACCEL_FACTOR = Range(0.0, None)
+ACCEL_FACTOR = Range(0.01, 100.0, lo_in=True, hi_in=True)  # 0.01: tilts of ~1 s at 1 cm
 
 
 def register(sub) -> None:
