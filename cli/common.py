@@ -141,11 +141,13 @@ def add_object_arg(p: Any, default: str | None = "large-steel") -> argparse.Acti
 
 
 def add_json_flag(p: Any, keys: tuple[str, ...] | list[str] | None = None,
-                  note: str = "") -> None:
+                  note: str = "", what: str = "one JSON object") -> None:
     """--json; `keys`: the keys the object always has, said in the help (and tested)."""
-    h = "print one JSON object on stdout instead of tables"
+    h = f"print {what} on stdout instead of tables"
     if keys:
         h += f" (keys: {', '.join(keys)}{note})"
+    elif note:
+        h += f" ({note})"
     p.add_argument("--json", action="store_true", help=h)
 
 

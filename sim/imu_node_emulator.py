@@ -353,7 +353,7 @@ def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentP
                    help="slcan: a serial CAN adapter on a pty; socketcand: CAN over TCP on "
                    "127.0.0.1")
     p.add_argument("--port", type=int, default=29536, metavar="PORT",
-                   help="socketcand TCP port on 127.0.0.1, 0..65535 (0: any free port)")
+                   help="socketcand TCP port on 127.0.0.1, 0: any free port; [0, 65535]")
     p.add_argument("--link", default=None, metavar="PATH",
                    help="slcan: a symlink to make to the pty, e.g. /tmp/ttyIMU0")
     p.add_argument("--channel", default="can0", help="socketcand bus name")
@@ -363,41 +363,41 @@ def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentP
                    help="rock: free rocking with C fixed; walk: a precomputed walk (needs "
                    "--duration)")
     p.add_argument("--nutation", type=float, default=20.0, metavar="DEG",
-                   help="nutation theta of the object, (0, 90) deg")
+                   help="nutation theta of the object; (0, 90) deg")
     p.add_argument("--amplitude", type=float, default=20.0, metavar="DEG",
-                   help="spin amplitude of the rocking, deg")
+                   help="spin amplitude of the rocking; (0, 180) deg")
     p.add_argument("--rate", type=float, default=200.0, metavar="HZ",
-                   help="samples per second, (0, 1000] Hz")
-    p.add_argument("--node-id", type=int, default=0, metavar="N", help="node id, 0..15")
+                   help="samples per second; (0, 1000] Hz")
+    p.add_argument("--node-id", type=int, default=0, metavar="N", help="node id; [0, 15]")
     p.add_argument("--fd", action="store_true", help="CAN-FD: one 32-byte frame per sample "
                    "(slcan only)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="seconds of sim time (default: until interrupted)")
+                   help="seconds of sim time; > 0 s (default: until interrupted)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the sensor noise")
     p.add_argument("--clock-offset", type=float, default=0.0, metavar="S",
-                   help="offset of the node's clock, s")
+                   help="offset of the node's clock (s)")
     p.add_argument("--drift-ppm", type=float, default=0.0, metavar="PPM",
-                   help="drift of the node's clock, ppm")
+                   help="drift of the node's clock (ppm)")
     p.add_argument("--ideal", action="store_true", help="no sensor noise, bias or latency")
     p.add_argument("--firmware", choices=("python", "c"), default="python", help="who packs "
                    "the frames: the Python encoder on the DBC or the node's C library (ctypes)")
     p.add_argument("--loss", type=float, default=0.0, metavar="P",
-                   help="probability that a frame is lost, [0, 1]")
+                   help="probability that a frame is lost; [0, 1]")
     p.add_argument("--garbage", type=float, default=0.0, metavar="P",
-                   help="probability per sample of a random frame, [0, 1]")
+                   help="probability per sample of a random frame; [0, 1]")
     p.add_argument("--wrong-id", type=float, default=0.0, metavar="P",
-                   help="probability per sample of a frame with a wrong id, [0, 1]")
+                   help="probability per sample of a frame with a wrong id; [0, 1]")
     p.add_argument("--truncate", type=float, default=0.0, metavar="P",
-                   help="probability that a frame is truncated, [0, 1]")
+                   help="probability that a frame is truncated; [0, 1]")
     p.add_argument("--reset-every", type=float, default=0.0, metavar="S",
-                   help="the sender resets every S seconds (0: never)")
+                   help="the sender resets every S seconds, 0: never; >= 0 s")
     p.add_argument("--reset-at", type=float, action="append", default=[], metavar="S",
                    help="the sender resets at t = S s (repeatable)")
     p.add_argument("--bus-off-at", type=float, action="append", default=[], metavar="S",
                    help="bus-off at t = S s (socketcand; repeatable)")
     p.add_argument("--wait-reader", type=float, default=30.0, metavar="S",
-                   help="seconds to wait for the bridge to open the bus before sending (0: "
-                   "start at once)")
+                   help="seconds to wait for the bridge to open the bus before sending, 0: "
+                   "start at once; >= 0 s")
     p.add_argument("--record", default=None, metavar="FILE",
                    help="write every sample sent (raw) to this JSONL file")
     return p

@@ -28,7 +28,8 @@ def register(sub) -> None:
                    help="heading: DEG (from world x); waypoint: X,Y (m); circle: R (m)")
     p.add_argument("--router", default=None, metavar="ENDPOINT", help=ROUTER_HELP)
     number(p, "--timeout", TIMEOUT, "how long to wait for the planner's answer", default=5.0)
-    add_json_flag(p)
+    add_json_flag(p, note="the planner's answer as it is: ok, and error or the command's "
+                  "fields; alive: the services up")
     p.set_defaults(func=run)
 
 

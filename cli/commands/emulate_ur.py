@@ -60,7 +60,9 @@ def register(sub: Any) -> None:
            default=0.0)
     number(p, "--status-every", SECONDS, "print a status line on stderr every S seconds, "
            "0: never", default=0.0)
-    add_json_flag(p)
+    add_json_flag(p, what="two JSON objects, one per line,",
+                  note="event 'started' with the ports, then event 'stopped' with the "
+                  "scripts and commands it ran")
     p.set_defaults(func=run_ur)
 
 
