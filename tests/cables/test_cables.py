@@ -259,8 +259,12 @@ def test_every_setting_gives_one_target_per_robot_and_mixed_teams_work():
 def test_bad_input_errors_say_why():
     with pytest.raises(CableError, match="N = 0"):
         cables.solve_tensions(np.zeros((0, 3)), np.ones(3), None, 0.1, 1.0)
-    with pytest.raises(CableError, match="at least one robot"):
+    with pytest.raises(CableError, match=r"1\.\.16 robots, got n_robots = 0"):
         team_for_setting("dual-arm-cable", OBJ, 0.8, n_robots=0)
+    with pytest.raises(CableError, match=r"1\.\.16 robots, got n_robots = 1000"):
+        team_for_setting("dual-arm-cable", OBJ, 0.8, n_robots=1000)  # at once, no search
+    with pytest.raises(CableError, match=r"angle between cables must be in \(0, 180\)"):
+        team_for_setting("dual-arm-cable", OBJ, 0.8, angle_deg=0.0)  # not the default
     with pytest.raises(CableError, match="too short to reach"):
         cables.locate_c(np.array([[0, 0, 2.0], [3.0, 0, 2.0]]), [1.0, 1.1], np.zeros(3))
     with pytest.raises(CableError, match="cable_length must be > 0"):

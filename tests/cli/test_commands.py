@@ -247,7 +247,7 @@ BAD = [
       "--loss", "1.5"], "--loss: must be in (0, 1)"),
     (["simulate", "--object", "{dir}", "--steps", "2"], "is a directory"),
     (["simulate", "--steps", "2", "--plots", "{file}"], "a file of that name exists"),
-    (["table", "--steps", "1"], "--steps: must be >= 2"),
+    (["table", "--steps", "1"], "--steps: must be in [2, 100000], got 1"),
     (["cables", "--angle", "0"], "--angle: must be in (0, 180) deg, got 0"),
     (["cables", "--robots", "1000"], "--robots: must be in [1, 16]"),  # at parse time
     (["cables", "--object", "{dir}"], "is a directory"),
