@@ -1,11 +1,15 @@
 """One TOML file per deployment: the object, the setting, the bus, and per service its kind,
-backend or robot type and parameters. Validated on load; an error names the field.
+backend or robot type and parameters. Validated on load, every section against its schema
+(keys, types, limits); an error names the file, the section and the key, with the closest
+allowed key when there is one ("did you mean 'amplitude'?").
 
     [deployment]  name, setting, object, team (options of planner.allocation.team_for_setting)
     [bus]         router = "tcp/127.0.0.1:7447"
-    [gait]        passed to planner.gait.GaitConfig
+    [gait]        planner.gait.GaitConfig's fields (and its validate())
     [services.<name>]  kind = router|sim|estimator|planner|robot|logger, backend, robot_type,
-                       robot_id, restart, [services.<name>.params] (checked per kind)
+                       robot_id, restart, [services.<name>.params] (checked per kind; the
+                       planner's flight, the estimator's config and the sim's imu and mocap
+                       against their dataclasses; a robot's backend table is the backend's)
 
 The router endpoint may be overridden by the environment (RW_ROUTER) and the run directory
 (where the logger and sim robots write) by RW_RUN_DIR, so tests and `rockwalk sitl` can run on
@@ -297,7 +301,7 @@ def _check_keys(data: Any, allowed: list[str], where: str) -> None:
         return
     for key in data:
         if key not in allowed:
-            path, _, section = where.partition(": ")
+            path, _, section = where.rpartition(": ")
             hint = _close(key, allowed) or f"; its keys: {', '.join(allowed)}"
             raise ConfigError(f"{path}: [{section}] has no key '{key}'{hint}")
 
@@ -377,6 +381,15 @@ def _check_nested(path: Path, dep: DeploymentSection, gait: dict[str, Any],
                 _check_dataclass(s.params.imu, ImuSpec, f"{where}.imu")
             if s.params.mocap:
                 _check_dataclass(s.params.mocap, MocapSpec, f"{where}.mocap")
+        elif s.kind == "imu":  # the bridge's own checks (a python-can interface, node id)
+            from firmware_bridge.imu_can import BridgeConfig
+
+            p = s.params
+            try:
+                BridgeConfig(interface=p.interface, channel=p.channel, node_id=p.node_id,
+                             rate_hz=p.rate_hz, stale_after_s=p.stale_after_s)
+            except ValueError as e:
+                raise ConfigError(f"{where}: {e}") from None
 
 
 def load_deployment(path: str | Path) -> Deployment:
