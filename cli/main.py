@@ -66,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rockwalk {name}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # a file or device the user named: missing, a directory, no rights
-        what = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        what = f"{e.filename2} -> {e.filename}: " if getattr(e, "filename2", None) else \
+            f"{e.filename}: " if getattr(e, "filename", None) else ""
         print(f"rockwalk {name}: error: {what}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

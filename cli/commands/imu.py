@@ -59,8 +59,9 @@ def run_emulate(args) -> int:
         stats = run_from_args(args, out=sys.stdout)
     except (ValueError, TimeoutError) as e:
         raise CliError(str(e)) from None
-    except OSError as e:
-        raise CliError(f"{e.filename + ': ' if e.filename else ''}{e.strerror or e}") from None
+    except OSError as e:  # a path the user gave (--record, --link: LINK -> the pty)
+        what = f"{e.filename2} -> {e.filename}" if e.filename2 else e.filename
+        raise CliError(f"{str(what) + ': ' if what else ''}{e.strerror or e}") from None
     print(json.dumps({"done": True, **stats}), flush=True)
     return 0
 
