@@ -31,8 +31,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from planner.settings import SETTINGS  # noqa: F401 - re-exported: the settings SITL runs
+
 ROOT = Path(__file__).resolve().parent.parent
-SETTINGS = ("single-arm-caging", "single-quad-caging", "dual-arm-cable", "dual-quad-cable")
 WORLD_DIR = ROOT / "sim" / "worlds"
 ADDED = ("router", "sim")  # the services SITL adds: the site router and the world
 

@@ -12,35 +12,36 @@ import sys
 import time
 from pathlib import Path
 
-from cli.common import CliError, add_json_flag, emit
+from cli.common import CliError, Range, add_json_flag, emit, number
 
 ROBOT_TYPES = ("as-configured", "sim")
 ESTIMATORS = ("as-configured", "filter", "truth")
 
 
 def register(sub) -> None:
-    from services.sitl import SETTINGS
+    from cli.common import add_setting_arg
 
-    p = sub.add_parser("sitl", help="run a SITL walk of a deployment end to end and report it")
+    p = sub.add_parser("sitl", help="run a SITL walk of a deployment end to end and report it",
+                       description="Run the setting's field deployment "
+                       "(docker/config/field-SETTING.toml) or a deployment file with the world "
+                       "standing in for its hardware: every hardware endpoint swapped for its "
+                       "emulator on loopback, nothing else; `make sitl` runs dual-quad-cable.")
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--setting", default="dual-quad-cable", choices=SETTINGS,
-                     help="run the setting's field deployment, docker/config/field-SETTING.toml "
-                          "(default: %(default)s, what `make sitl` runs)")
+    add_setting_arg(src, default="dual-quad-cable")
     src.add_argument("--config", metavar="FILE",
                      help="run this deployment file instead (its world: the world file of its "
                           "[deployment].setting, or --world)")
     p.add_argument("--world", metavar="FILE",
                    help="the world file (default: sim/worlds/SETTING.toml)")
     p.add_argument("--robot-type", default="as-configured", choices=ROBOT_TYPES,
-                   help="as-configured (default: the deployment's own robots through their "
-                        "device emulators) or sim (every robot the emulator-free robot model)")
+                   help="as-configured: the deployment's own robots through their device "
+                        "emulators; sim: every robot the emulator-free robot model")
     p.add_argument("--estimator", default="as-configured", choices=ESTIMATORS,
-                   help="as-configured (default), filter, or truth (the world's ground truth "
-                        "passed through instead of the filter)")
-    p.add_argument("--duration", type=float, default=90.0, metavar="SEC",
-                   help="seconds of walking after the start command (default: %(default)s)")
-    p.add_argument("--out", default="runs/sitl", metavar="DIR",
-                   help="run directory (default: %(default)s)")
+                   help="as-configured, filter, or truth (the world's ground truth passed "
+                        "through instead of the filter)")
+    number(p, "--duration", Range(0.0, 86400.0, "s", hi_in=True), default=90.0,
+           help="seconds of walking after the start command")
+    p.add_argument("--out", default="runs/sitl", metavar="DIR", help="run directory")
     p.add_argument("--print-config", action="store_true",
                    help="print the SITL deployment (TOML, the substitutions as comments) and "
                         "exit without running")
