@@ -59,6 +59,8 @@ def replay(path: str | Path, put: Callable[[str, bytes], None], speed: float = 1
                         if not offset:
                             offset = clock() - d["t_meas"]
                         d["t_meas"] = d["t_meas"] + offset
+                        if d.get("t_pub"):  # the sensor's delay stays what it was
+                            d["t_pub"] = d["t_pub"] + offset
                         data = json.dumps(d).encode()
                 except ValueError:
                     pass

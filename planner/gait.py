@@ -211,6 +211,8 @@ class Gait:
         self.steps: list[StepRecord] = []
         self.walk_steps = 0
         self.reasons: list[str] = []
+        # the swing-up's stall (None: none): when, the energy and amplitude it walked at
+        self.stall: dict | None = None
         self.state: ObjectState | None = None
         self._middle_headings: list[float] = []
         self._energy_buf: list[float] = []
@@ -329,6 +331,8 @@ class Gait:
             "kappa": self.energy.kappa, "u_ff": self.energy.u_ff(),
             "gains": list(self.energy.gains),
             "reasons": list(self.reasons),
+            "amplitude_setpoint_deg": float(self.cfg.amplitude),
+            "stall": dict(self.stall) if self.stall else None,
         }
 
     def sample(self, t: float) -> CSample:
@@ -394,6 +398,7 @@ class Gait:
         if self._phase == "ABORT":
             return
         self.reasons.append(reason)
+        self.events.append({"t": t, "kind": "abort", "phase": self._phase, "reason": reason})
         self.traj.halt(t, 0.2, self.cfg.c_accel_max)
         self._set_phase("ABORT", t)
 
@@ -707,13 +712,18 @@ class Gait:
             elif self._swingup_stalled():
                 # the tilts cannot pump more: walk at the amplitude reached
                 reached = self.steps[-1].energy
-                self.reasons.append(
-                    f"swing-up stalled at E = {reached:.4g} J of {self.e_desired:.4g} J: "
-                    "amplitude setpoint lowered")
-                self.e_desired = reached
-                self.energy.set_setpoint(reached)
                 amp = abs(self.steps[-1].extreme)
                 a = math.degrees(amp)
+                why = (f"swing-up stalled at E = {reached:.4g} J of {self.e_desired:.4g} J "
+                       f"({a:.1f} deg of {self.cfg.amplitude:g}): amplitude setpoint lowered")
+                self.reasons.append(why)
+                self.stall = {"t": t, "energy": reached, "energy_desired": self.e_desired,
+                              "amplitude_deg": a, "reason": why}
+                self.events.append({"t": t, "kind": "stall", "step": self.steps[-1].step,
+                                    "energy": reached, "energy_desired": self.e_desired,
+                                    "amplitude_deg": a})
+                self.e_desired = reached
+                self.energy.set_setpoint(reached)
                 _, gy, gx = min(self._grad_table, key=lambda r: abs(r[0] - a))
                 self.walk_direction = self._walk_direction(gy, gx)
                 self._enter_walk(st)

@@ -68,19 +68,20 @@ class EstimatorService(ServiceBase):
             self.bus.put(Keys.OBJECT_STATE, ObjectStateMsg(
                 t_meas=msg.t_meas, q=msg.q, qd=msg.qd, G=msg.G, D=msg.D, C=msg.C,
                 energy=msg.energy, energy_osc=msg.energy_osc, energy_std=0.0,
-                valid=not msg.fell, source="truth", t_pub=time.monotonic()))
+                valid=not msg.fell, source="truth", t_pub=time.monotonic(), input="sim/truth",
+                t_in_pub=msg.t_pub))
         elif isinstance(msg, ImuMsg):
             self.est.push_imu(ImuSample(t=msg.t_meas, quat=np.array(msg.quat),
                                         gyro=np.array(msg.gyro), accel=np.array(msg.accel)))
             self.t_imu = self.t_last_in
-            self._publish(msg.t_meas)
+            self._publish(msg.t_meas, key.removeprefix("rw/1/"), msg.t_pub)
         elif isinstance(msg, MocapMsg):
             self.est.push_mocap(MocapPose(t=msg.t_meas, body=msg.body,
                                           position=np.array(msg.position),
                                           quat=np.array(msg.quat)))
             # without an IMU (the aerial settings: mocap only) the object's pose paces it
             if msg.body == self.est.cfg.mocap_body and self.t_last_in - self.t_imu > 0.1:
-                self._publish(msg.t_meas)
+                self._publish(msg.t_meas, key.removeprefix("rw/1/"), msg.t_pub)
         elif isinstance(msg, RobotStateMsg):
             self.robot_pos[msg.robot_id] = np.array(msg.position)
             self.robot_t[msg.robot_id] = msg.t_meas
@@ -100,7 +101,9 @@ class EstimatorService(ServiceBase):
                                      c_hint=self.c_est, taut=True, contact=self.g_est)
                 self.est.push_control_point(t_c, np.asarray(c, float))
 
-    def _publish(self, t: float) -> None:
+    def _publish(self, t: float, source_key: str, t_in_pub: float) -> None:
+        """The state at t, the measurement time of the input `source_key` (published at
+        t_in_pub: the report tells the sensor's delay from the chain's by it)."""
         s = self.est.state(t)
         fields = (s.q, s.qd, s.G, s.D, s.C, [s.energy, s.energy_osc, s.energy_std])
         if not all(v is not None and np.all(np.isfinite(v)) for v in fields):
@@ -113,7 +116,7 @@ class EstimatorService(ServiceBase):
             t_meas=t, q=_l(s.q), qd=_l(s.qd), G=_l(s.G), D=_l(s.D), C=_l(s.C),
             energy=float(s.energy), energy_osc=float(s.energy_osc),
             energy_std=float(s.energy_std), valid=bool(s.valid), source="filter",
-            t_pub=time.monotonic()))
+            t_pub=time.monotonic(), input=source_key, t_in_pub=t_in_pub))
 
     def tick(self, now: float) -> None:
         if now - self.t_last_in > self.p.stale_s:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
+import time
 from types import SimpleNamespace
 from typing import Any
 
@@ -71,7 +72,8 @@ class ImuBridgeService(ServiceBase):
         self.bus.put(self.key, ImuMsg(t_meas=msg.t, sensor_id=self.sensor_id,
                                       quat=[float(v) for v in msg.quat],
                                       gyro=[float(v) for v in msg.gyro],
-                                      accel=[float(v) for v in msg.accel]))
+                                      accel=[float(v) for v in msg.accel],
+                                      t_pub=time.monotonic()))
 
     def tick(self, now: float) -> None:
         h = self.bridge.health()

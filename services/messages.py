@@ -35,7 +35,10 @@ class ObjectStateMsg(Msg):
     """The object's estimated state (paper's q = (x_D, y_D, psi, theta, phi), q_dot), contact
     point G, disk centre D, control point C, energy E and oscillation energy. `t_pub`: when
     its publisher sent it (monotonic; 0 in logs from before it existed), for the latency per
-    hop."""
+    hop. `t_meas` is the measurement time of one input, named by `input` (its key below rw/1/,
+    e.g. "sensor/imu/object", or "sim/truth"), which that input's publisher put on the bus at
+    `t_in_pub` (0: unknown): t_in_pub - t_meas is the sensor's own delay (a sensor model's
+    latency in SITL, the mocap system's in the field), apart from the chain's."""
 
     q: Vec5
     qd: Vec5
@@ -48,6 +51,8 @@ class ObjectStateMsg(Msg):
     valid: bool = True
     source: str = ""
     t_pub: float = 0.0
+    input: str = ""
+    t_in_pub: float = 0.0
 
 
 class SimTruthMsg(ObjectStateMsg):
@@ -109,20 +114,25 @@ class RobotStateMsg(Msg):
 
 
 class ImuMsg(Msg):
-    """An IMU sample on the object: orientation (w, x, y, z), body rates, specific force."""
+    """An IMU sample on the object: orientation (w, x, y, z), body rates, specific force.
+    `t_pub`: when it was put on the bus (0: unknown); t_pub - t_meas is the sensor's delay."""
 
     sensor_id: Id
     quat: Vec4
     gyro: Vec3
     accel: Vec3
+    t_pub: float = 0.0
 
 
 class MocapMsg(Msg):
-    """A motion-capture rigid-body pose (world frame, quaternion w, x, y, z)."""
+    """A motion-capture rigid-body pose (world frame, quaternion w, x, y, z). `t_pub`: when it
+    was put on the bus (0: unknown); t_pub - t_meas is the mocap system's and the bridge's
+    delay."""
 
     body: Id
     position: Vec3
     quat: Vec4
+    t_pub: float = 0.0
 
 
 class GaitEventMsg(Msg):

@@ -10,6 +10,7 @@ bodies, latency_s, gap_s, reconnect_initial_s, reconnect_max_s, extra).
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from firmware_bridge.mocap import MocapBridge, MocapConfig, MocapPose
@@ -45,7 +46,7 @@ class MocapService(ServiceBase):
             self.bus.put(Keys.mocap(msg.body),
                          MocapMsg(t_meas=msg.t, body=msg.body,
                                   position=[float(v) for v in msg.position],
-                                  quat=[float(v) for v in msg.quat]))
+                                  quat=[float(v) for v in msg.quat], t_pub=time.monotonic()))
             return
         kind, info = msg
         self.count(f"mocap_{kind}")

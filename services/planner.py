@@ -17,7 +17,11 @@ Workspace edge (`ur` robots, a fixed base): every C target allocated to such a r
 against its arm's reach shell (firmware_bridge.ur_kinematics.Workspace, in the base frame of the
 robot's calibrated base pose); when the distance drops below the robot's `edge_margin_m` the
 walk is stopped (STOP then RAISE) before the arm would leave its workspace (`edge_action`).
-A robot whose state says not ok (protective or emergency stop, lost link) aborts the gait.
+A robot that is down aborts the gait the moment it says so in a moving phase (any but IDLE and
+ABORT), and the gait does not start while one is (`robot_down`): a state that says not ok
+(protective or emergency stop, lost link, a vehicle whose autopilot took over), and for a robot
+whose backend flies (`flies`, firmware_bridge.robot), one that is disarmed or not in the
+air. Before start every robot of the team must have reported.
 
 Flying robots (`px4`): planner.flight.FlightPlan wraps their targets: the slack formation, then
 on `start` the pre-tension ramp (the gait starts once the cables are taut), and after the walk
@@ -38,7 +42,14 @@ from dynamics import dae
 from dynamics.state import ObjectState
 from services.base import ServiceBase
 from services.bus import query_args, reply_json
-from services.messages import GaitEventMsg, GaitStatusMsg, Keys, ObjectStateMsg, SetpointMsg
+from services.messages import (
+    GaitEventMsg,
+    GaitStatusMsg,
+    Keys,
+    ObjectStateMsg,
+    RobotStateMsg,
+    SetpointMsg,
+)
 
 COMMANDS = ("start", "stop", "abort", "reset", "heading", "waypoint", "circle", "status")
 QUERY = "__query__"
@@ -75,6 +86,21 @@ def start_gap(team, c: np.ndarray, robot_positions: dict[str, Any]) -> float | N
     held, _ = c_from_robots(team, [np.asarray(robot_positions[r.id], float)
                                    for r in team.robots])
     return float(np.linalg.norm(np.asarray(c, float) - held))
+
+
+MOVING = ("TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE")  # the gait carries the object
+
+
+def robot_down(msg: RobotStateMsg, flies: bool) -> str | None:
+    """Why a robot with this state cannot carry the object (None: it can): not ok, or for a
+    flying robot disarmed or landed. Only the state's fields: no robot type is named here."""
+    if not msg.ok:
+        return f"not ok ({msg.mode})" if msg.mode else "not ok"
+    if flies and not msg.armed:
+        return "disarmed"
+    if flies and not msg.in_air:
+        return "landed"
+    return None
 
 
 def edge_action(phase: str, distance_m: float, margin_m: float) -> str | None:
@@ -147,14 +173,17 @@ class PlannerService(ServiceBase):
 
         Gait(self.obj, self.dep.gait_config(), c_start(self.dep))  # warm the compiled kernels
         self.bus.subscribe(Keys.OBJECT_STATE, self.enqueue)
+        from firmware_bridge.robot import robot_class
+
         self.robot_seen: dict[str, float] = {}
-        self.robot_bad: dict[str, str] = {}
+        self.robot_bad: dict[str, str] = {}  # robot id -> why it is down (robot_down)
         self.reach = {s.robot_id: ArmReach(dict(s.params.backend)) for s in self.dep.robots()
-                      if s.robot_type == "ur"}
+                      if robot_class(s.robot_type).fixed_base}
         self.edge_stopped = False
         self.robot_pos: dict[str, np.ndarray] = {}
         self.flight = None
-        flyers = {s.robot_id for s in self.dep.robots() if s.robot_type == "px4"}
+        flyers = {s.robot_id for s in self.dep.robots() if robot_class(s.robot_type).flies}
+        self.flyers = flyers
         if flyers:
             from planner.flight import FlightConfig, FlightPlan
 
@@ -192,14 +221,26 @@ class PlannerService(ServiceBase):
                 pass
         return heading_from_psi(state.psi)
 
-    def _on_robot(self, key: str, msg) -> None:
-        """Robot liveness only: a dict write on the zenoh thread, nothing queued."""
+    def _on_robot(self, key: str, msg: RobotStateMsg) -> None:
+        """Robot liveness and whether it is down: dict writes on the zenoh thread, nothing
+        queued."""
         self.robot_seen[msg.robot_id] = time.monotonic()
         self.robot_pos[msg.robot_id] = msg.position
-        if not msg.ok:
-            self.robot_bad[msg.robot_id] = msg.mode
+        why = robot_down(msg, msg.robot_id in self.flyers)
+        if why is not None:
+            self.robot_bad[msg.robot_id] = why
         else:
             self.robot_bad.pop(msg.robot_id, None)
+
+    def not_ready(self) -> str | None:
+        """Why the gait must not start now (a robot of the team silent or down), or None."""
+        missing = [r.id for r in self.team.robots if r.id not in self.robot_seen]
+        if missing:
+            return f"no state yet from robot(s) {', '.join(missing)}"
+        down = {r.id: self.robot_bad[r.id] for r in self.team.robots if r.id in self.robot_bad}
+        if down:
+            return "robot(s) down: " + ", ".join(f"{k} {v}" for k, v in down.items())
+        return None
 
     def _abort(self, now: float, reason: str) -> None:
         if self.gait is not None and str(self.gait.phase) not in ("IDLE", "ABORT"):
@@ -308,8 +349,15 @@ class PlannerService(ServiceBase):
                          c_acceleration=c_acc, loads=loads)
         if self.start_pending and fl.phase == "TAUT":
             self.start_pending = False
-            ans = self.gait.command("start", now)
-            self.log.info("cables taut: gait start -> %s", ans)
+            why = self.not_ready()
+            if why is not None:  # the team cannot carry the object: give the slack back, land
+                self.log.warning("cables taut, but the gait does not start: %s; slackening",
+                                 why)
+                self.count("start_refused")
+                fl.slacken(now)
+            else:
+                ans = self.gait.command("start", now)
+                self.log.info("cables taut: gait start -> %s", ans)
         return out
 
     def _publish_events(self, t: float) -> None:
@@ -336,8 +384,11 @@ class PlannerService(ServiceBase):
         now = time.monotonic()
         try:
             args = query_args(query)
+            why = self.not_ready() if cmd == "start" else None
             if self.gait is None:
                 answer = {"ok": False, "error": "no object state yet: is the estimator up?"}
+            elif why is not None:
+                answer = {"ok": False, "error": why}
             elif self.flight is not None and cmd == "start" and self.flight.phase != "TAUT":
                 answer = self._flight_start(now)
             else:
@@ -382,8 +433,9 @@ class PlannerService(ServiceBase):
             seen = self.robot_seen.get(r.id)
             if seen is not None and now - seen > self.p.stale_s:
                 self._abort(now, f"robot {r.id} state stale ({now - seen:.2f} s)")
-            if r.id in self.robot_bad:
-                self._abort(now, f"robot {r.id} not ok ({self.robot_bad[r.id]})")
+            why = self.robot_bad.get(r.id)
+            if why is not None and str(self.gait.phase) in MOVING:
+                self._abort(now, f"robot {r.id} {why}")
         if now - self.t_status >= 1.0 / self.p.status_hz:
             self.t_status = now
             st = self.gait.status()

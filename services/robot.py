@@ -172,7 +172,9 @@ class RobotService(ServiceBase):
             return
         except RobotError as e:
             self.count("backend_errors")
-            self.log.warning("backend refused setpoint %d: %s", msg.seq, e)
+            n = self.extra_counters["backend_errors"]
+            if n <= 5 or n % 100 == 0:
+                self.log.warning("backend refused setpoint %d (%d so far): %s", msg.seq, n, e)
             return
         self.last_sp_time = now
         self.last_sp = msg

@@ -40,7 +40,8 @@ from services.messages import Keys, RobotStateMsg, SimTruthMsg
 from sim.ur_emulator.ports import UR_LOCK, take_ur_lock, ur_ports_busy
 from sim.world import World
 
-PX4_FAULTS = "px4-faults.json"  # SITL fault injection: {robot_id: {"link": false}} cuts a radio
+# SITL fault injection: {robot_id: {"link": false}} cuts a radio, {"land": true} makes PX4 land
+PX4_FAULTS = "px4-faults.json"
 
 
 def emulator_kwargs(backend: dict[str, Any]) -> dict[str, Any]:
@@ -94,6 +95,7 @@ class SimService(ServiceBase):
         self._slackened: dict[str, bool] = {}
         self.imu_nodes: list[tuple[Any, Any, Any]] = []  # (ImuModel, NodeFirmware, server)
         self.mocap: list[tuple[Any, Any]] = []  # (MocapFrames, MocapServer)
+        self._forced_land: dict[str, bool] = {}
 
     def _emulated(self, kind: str) -> list:
         """The robot services whose type's device emulator is `kind`."""
@@ -231,7 +233,8 @@ class SimService(ServiceBase):
 
     def _px4_faults(self, t: float) -> None:
         """SITL fault injection (tests): the run dir's PX4_FAULTS file, read at 2 Hz, cuts or
-        restores a vehicle's radio link (Px4Emulator.set_link)."""
+        restores a vehicle's radio link (Px4Emulator.set_link) or makes its commander land
+        (`"land": true`, Px4Emulator.force_land, once)."""
         if t < self.t_px4_faults:
             return
         self.t_px4_faults = t + 0.5
@@ -247,6 +250,11 @@ class SimService(ServiceBase):
                     self.log.warning("fault injection: %s radio link %s", rid,
                                      "restored" if up else "cut")
                     emu.set_link(up)
+            if emu is not None and isinstance(f, dict) and f.get("land") and \
+                    not self._forced_land.get(rid):
+                self._forced_land[rid] = True
+                self.log.warning("fault injection: %s lands (its own failsafe)", rid)
+                emu.force_land("fault injection")
 
     def _couple(self, t: float, snaps: list[dict], vp: list[np.ndarray]) -> None:
         from planner.allocation import force_at_c

@@ -30,6 +30,7 @@ from dynamics.energy import (
 from dynamics.kinematics import configuration, consistent_velocity, points
 from dynamics.object import ObjectModel
 from dynamics.state import ObjectState
+from dynamics.walk import stride
 from planner.gait import CSample, Gait, GaitConfig
 from planner.heading import heading_of, wrap
 from planner.settings import CABLES, CAGING, SETTINGS  # noqa: F401 - re-exported
@@ -370,14 +371,13 @@ class ClosedLoopSim:
         # energy error once the controller has settled on the WALK tilt direction (5 steps)
         settled = walk[5:] if len(walk) > 8 else walk
         eerr = np.array([(ed - s.energy) / ed for s in settled])
-        # forward displacement of C along the desired heading, step by step
-        fwd = 0.0
+        # the stride of the object's contact point (dynamics.walk, as `rockwalk report`)
         herr = []
         guid = g.heading_ctl.guidance
-        for a, b in zip(walk[:-1], walk[1:], strict=False):
-            d = self._true_c(res, b.t) - self._true_c(res, a.t)
-            hd = self._desired_heading_at(a)
-            fwd += float(d @ np.array([math.cos(hd), math.sin(hd)]))
+        cmd = math.degrees(guid.heading) if guid is not None and guid.mode == "heading" \
+            else None
+        st = stride(res.t, res.g, [s.t for s in walk], cmd)
+        fwd = st.net_forward_m
         # heading error: the commanded heading minus the direction in which C' (averaged over
         # two steps) moved over windows of 10 steps, once the heading has first been acquired
         # (a window within 1 deg, or after 50 steps: the swing-up leaves the object turned)
@@ -397,14 +397,11 @@ class ClosedLoopSim:
                     break
             herr = errs[settle:]
             self.heading_settled_step = settle
-        t_walk = (walk[-1].t - walk[0].t) if len(walk) > 1 else math.nan
         n = len(walk)
         sim_time = self.t
         out = {
-            "steps": n,
-            "net_forward_m": fwd,
-            "forward_per_step_m": fwd / (n - 1) if n > 1 else 0.0,
-            "speed_m_s": fwd / t_walk if n > 1 and t_walk > 0 else 0.0,
+            **st.as_dict(),
+            "speed_m_s": fwd / st.span_s if st.span_s > 0 else 0.0,
             "amplitude_deg_mean": float(amps.mean()) if n else 0.0,
             "amplitude_deg_std": float(amps.std()) if n else 0.0,
             "energy_error_rel_rms": float(np.sqrt(np.mean(eerr**2))) if n else math.nan,

@@ -1,6 +1,7 @@
 """Plots of a closed-loop run (Fig. 9): the paths of G and C' seen from above, E, theta and phi
-over time, and the forward displacement per step. Every figure has a title, axis labels with
-units and a legend for every line, placed outside the axes so that it hides no data."""
+over time, and the forward displacement per step (of G's swing-pair centroid, dynamics.walk).
+Every figure has a title, axis labels with units and a legend for every line, placed outside
+the axes so that it hides no data."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+
+from dynamics.walk import pair_centroids
 
 LEGEND_OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 0.0,
                   "fontsize": "small"}
@@ -64,20 +67,21 @@ def write_plots(sim, res, out_dir: Path) -> list[str]:
 
     walk = [s for s in sim.gait.steps if s.phase == "WALK"]
     fig, ax = plt.subplots(figsize=(9, 3.5))
-    if len(walk) > 1:
-        d = []
-        for a, b in zip(walk[:-1], walk[1:], strict=False):
-            h = sim._desired_heading_at(a)
-            db = sim._true_c(res, b.t) - sim._true_c(res, a.t)
-            d.append(float(db @ np.array([math.cos(h), math.sin(h)])))
-        cm = np.array(d) * 100
-        ax.plot(np.arange(1, len(d) + 1), cm, lw=0.7, marker=".",
-                label="each step: C' along the desired heading")
+    cents = pair_centroids(res.t, res.g, [s.t for s in walk])
+    if len(cents) > 1:  # the swing-pair centroid of G, step to step (dynamics.walk)
+        h = res.summary.get("commanded_heading_deg")
+        ref = "the commanded heading"
+        if h is None:
+            h, ref = res.summary.get("travel_heading_deg") or 90.0, "the direction of travel"
+        u = np.array([math.cos(math.radians(h)), math.sin(math.radians(h))])
+        cm = (np.diff(cents, axis=0) @ u) * 100
+        ax.plot(np.arange(1, len(cm) + 1), cm, lw=0.7, marker=".",
+                label=f"each step: G's swing-pair centroid along {ref}")
         ax.axhline(float(cm.mean()), ls="--", c="k", lw=0.6,
                    label=f"mean {cm.mean():.2f} cm/step")
         ax.legend(**LEGEND_OUTSIDE)
     else:
-        ax.text(0.5, 0.5, "fewer than two walking steps", ha="center", va="center",
+        ax.text(0.5, 0.5, "fewer than four walking steps", ha="center", va="center",
                 transform=ax.transAxes)
     ax.set_xlabel("walking step")
     ax.set_ylabel("forward per step (cm)")

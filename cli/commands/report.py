@@ -59,7 +59,12 @@ def run(args) -> int:
         rep["plots"] = plots(path, args.plots)
     if args.json or args.full:
         emit(rep, args.json, title=str(path))
-    else:
-        emit({k: rep[k] for k in KEYS if k != "robots"} | {"robots": list(rep["robots"])},
-             False, title=str(path))
+    else:  # the outcome first; a torn log said at the top, not only in --json
+        head = {"outcome": rep["outcome"], "outcome_reason": rep["outcome_reason"]}
+        if not rep["log_complete"]:
+            head["log"] = (f"TORN: {', '.join(rep['torn_files'])} without summary (a killed "
+                           "logger): figures up to the last complete chunk; --recover OUT "
+                           "rewrites it")
+        emit(head | {k: rep[k] for k in KEYS if k not in head and k != "robots"}
+             | {"robots": list(rep["robots"])}, False, title=str(path))
     return 0

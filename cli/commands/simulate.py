@@ -20,7 +20,9 @@ from cli.common import (
     progress,
 )
 
-KEYS = ("steps", "net_forward_m", "forward_per_step_m", "speed_m_s", "amplitude_deg_mean",
+# the stride keys (steps .. path_turn_deg) are dynamics.walk's, as `rockwalk report` gives them
+KEYS = ("steps", "net_forward_m", "forward_per_step_m", "travel_heading_deg",
+        "heading_error_deg", "path_turn_deg", "speed_m_s", "amplitude_deg_mean",
         "amplitude_deg_std", "energy_error_rel_rms", "heading_error_deg_max", "fell", "phases",
         "realtime_factor", "slip_ratio", "constraint_residual_max")
 # the gait's envelope (planner.gait.GaitConfig.validate): the nutation above the upright pose

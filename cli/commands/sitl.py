@@ -223,22 +223,30 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     tee = Tee(out / "launch.log", verbose)
     launcher = Launcher(cfg, dep, out=tee, env=env)
     answers: dict = {}
+    failure: str | None = None  # why the walk never started (the report still written)
     t_start = time.monotonic()
     caps = {s.robot_id: robot_class(s.robot_type) for s in dep.robots()}
     try:
         launcher.start()
         session = open_session(BusConfig(mode="client", connect=[router]), timeout=20.0)
         try:
-            wait_planner(session, 90.0)
-            hardware = [s.name for s in dep.robots() if caps[s.robot_id].emulator]
-            if hardware:  # robots with hardware move to the start first (prepare)
-                wait_robots(session, hardware, 180.0)
-                wait_robots_ok(session, [s.robot_id for s in dep.robots()
-                                         if caps[s.robot_id].emulator], 30.0)
+            try:
+                wait_planner(session, 90.0)
+                robots = [s.name for s in dep.robots()]
+                # robots with hardware (an emulator in SITL) move to the start first (prepare)
+                slow = any(c.emulator for c in caps.values())
+                wait_robots(session, robots, 180.0 if slow else 30.0)
+                wait_robots_ok(session, [s.robot_id for s in dep.robots()], 30.0 if slow
+                               else 10.0)
+                answers["start"] = call(session, Keys.ctl("planner", "start"), {})
+                if not answers["start"].get("ok"):
+                    raise CliError("the planner refused start: "
+                                   f"{answers['start'].get('error', answers['start'])}")
+            except CliError as e:
+                failure = str(e)
+                launcher.emit(f"no walk: {failure}")
+                duration = 0.0
             flying = any(c.flies for c in caps.values())
-            answers["start"] = call(session, Keys.ctl("planner", "start"), {})
-            if not answers["start"].get("ok"):
-                raise CliError(f"the planner refused start: {answers['start']}")
             t0 = time.monotonic()
             pending = sorted(kill or [])
             while (el := time.monotonic() - t0) < duration:
@@ -252,6 +260,8 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                     progress_cb(el / duration)
                 time.sleep(0.2)
             try:
+                if failure is not None:
+                    raise RuntimeError("not started")
                 answers["stop"] = call(session, Keys.ctl("planner", "stop"), {})
                 for _ in range(60):  # let STOP and RAISE finish
                     st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
@@ -267,18 +277,23 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                     time.sleep(8.0)  # the descent (~3 s) and PX4's auto-disarm (2 s)
                 answers["status"] = st
             except (TimeoutError, RuntimeError) as e:
-                answers["stop_error"] = str(e)
+                if failure is None:
+                    answers["stop_error"] = str(e)
         finally:
             session.close()
     finally:
         launcher.stop()
         tee.close()
-    from analysis.report import analyse, markdown, plots
+    from analysis.report import analyse, judge, markdown, plots
 
     log = out / "run.mcap"
     if not log.is_file():
-        raise CliError(f"no log was written ({log}); see {out / 'launch.log'}")
+        raise CliError(f"no log was written ({log}); "
+                       f"{failure + '; ' if failure else ''}see {out / 'launch.log'}")
     rep = analyse(log)
+    rep["outcome"], rep["outcome_reason"] = judge(rep, [s.robot_id for s in dep.robots()],
+                                                  failure)
+    rep["failure"] = failure
     figs = plots(log, out)
     rep["plots"] = [Path(f).name for f in figs]
     rep["setting"] = dep.deployment.setting
@@ -337,7 +352,9 @@ def _clean(v):
 
 
 def run(args) -> int:
-    from analysis.report import KEYS
+    """Exit 0 only when the run walked (or walked degraded: its reason on stderr); otherwise
+    1 with one line on stderr saying why. The report is written either way."""
+    from analysis.report import KEYS, OK_OUTCOMES
     from cli.common import progress
 
     source = args.config or args.setting
@@ -366,4 +383,6 @@ def run(args) -> int:
          title=f"sitl {source}")
     if not args.json:
         print(f"report: {out / 'report.md'} (json: {out / 'report.json'}, log: {out / 'run.mcap'})")
-    return 0
+    if rep["outcome"] != "walked":
+        print(f"rockwalk sitl: {rep['outcome_reason']}", file=sys.stderr)
+    return 0 if rep["outcome"] in OK_OUTCOMES else 1

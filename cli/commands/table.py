@@ -10,7 +10,7 @@ KEYS = ("rows", "eq7_fit")
 ROW_KEYS = ("object", "nutation_deg", "loss", "steps", "sim_forward_per_step_cm",
             "sim_amplitude_deg", "sim_amplitude_std_deg", "sim_net_forward_m", "fell",
             "paper_forward_per_step_cm")
-STEPS = Range(2, 100_000, lo_in=True, hi_in=True, integer=True)
+STEPS = Range(4, 100_000, lo_in=True, hi_in=True, integer=True)  # dynamics.walk.MIN_STEPS
 
 # Fig. 9(c): (object, nutation deg) -> (net forward per step cm, amplitude deg mean, std)
 PAPER = {

@@ -597,12 +597,15 @@ class Px4Robot(Robot):
         bat = self._tel.get("battery")
         mode = self._tel.get("mode")
         link = self.link_ok()
+        # streaming offboard setpoints while PX4 flies another mode: its own failsafe (offboard
+        # loss, battery, position loss, a land switch) has taken the vehicle over
+        taken_over = self._offboard and mode is not None and mode.name != "OFFBOARD"
         return RobotState(
             t=self._tel_t["pv"],
             position=p + self.offset,
             velocity=v,
             mode=mode.name if mode is not None else "",
-            ok=link and self.watchdog != LAND,
+            ok=link and self.watchdog != LAND and not taken_over,
             extras={
                 "vehicle_position": p, "acceleration": self._acc.copy(),
                 "attitude_q": q_world, "thrust_pct": thrust,

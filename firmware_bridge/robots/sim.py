@@ -6,7 +6,9 @@ follows it with the first-order lag dp/dt = (p_cmd - p) / tau (the model of sim/
 robots), or with `feedforward = true` dp/dt = v_sp + (p_cmd - p) / tau; both integrated exactly
 for the linear p_cmd. Config: tau, latency, feedforward, initial_position,
 and state_file: where the robot's physical position persists across a restart of its service
-(a real arm does not jump when its service restarts; without the file it would).
+(a real arm does not jump when its service restarts; without the file it would); fault (SITL
+fault injection): "not_ready", a robot that never gets ready (its state says not ok, mode
+"not_ready", as an arm held in a protective stop; it refuses setpoints).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from firmware_bridge.robot import Robot, RobotState, Setpoint, register
+from firmware_bridge.robot import Robot, RobotError, RobotState, Setpoint, register
 
 
 @register("sim")
@@ -35,6 +37,10 @@ class SimRobot(Robot):
         if not (self.tau > 0 and self.latency >= 0):
             raise ValueError(f"sim robot {robot_id}: need tau > 0 and latency >= 0, got "
                              f"tau={self.tau}, latency={self.latency}")
+        self.fault = str(config.get("fault", ""))
+        if self.fault not in ("", "not_ready"):
+            raise ValueError(f"sim robot {robot_id}: fault must be '' or 'not_ready', got "
+                             f"{self.fault!r}")
         self.state_file = Path(config["state_file"]) if config.get("state_file") else None
         p0 = np.asarray(config.get("initial_position", [0.0, 0.0, 0.0]), dtype=float)
         if self.state_file is not None and self.state_file.is_file():
@@ -100,6 +106,8 @@ class SimRobot(Robot):
         self.mode = "ready"
 
     async def send(self, sp: Setpoint) -> None:
+        if self.fault == "not_ready":
+            raise RobotError(f"sim robot {self.robot_id}: not ready (fault injection)")
         self.limits.check(sp)
         now = time.monotonic()
         self._advance(now)
@@ -122,6 +130,9 @@ class SimRobot(Robot):
         self._advance(time.monotonic())
         # acceleration of the lag, both forms: (v_sp - v) / tau
         acc = (self.v_sp - self.v) / self.tau
+        if self.fault == "not_ready":
+            return RobotState(t=self.t, position=self.p.copy(), velocity=self.v.copy(),
+                              mode="not_ready", ok=False, extras={"acceleration": acc})
         return RobotState(t=self.t, position=self.p.copy(), velocity=self.v.copy(),
                           mode=self.mode, ok=True, extras={"acceleration": acc})
 

@@ -235,6 +235,17 @@ class Px4Emulator:
     def link_up(self) -> bool:
         return self._writer.up
 
+    def force_land(self, reason: str = "land failsafe") -> None:
+        """Land now on the commander's own decision, as PX4's failsafes do (low battery, an RC
+        land switch, a geofence breach): fault injection. The vehicle leaves offboard for
+        AUTO.LAND, touches down and auto-disarms."""
+        with self._lock:
+            if self.armed and not self._landed() and self.mode != "AUTO.LAND":
+                self.failsafe = "land"
+                self.counters["failsafes"] += 1
+                self._statustext(2, f"Failsafe: {reason}, landing")
+                self._set_mode("AUTO.LAND", reason)
+
     def set_prearm_failure(self, reason: str | None) -> None:
         """Make the arming checks fail with `reason` (None clears it), e.g. a sensor fault."""
         with self._lock:

@@ -56,11 +56,16 @@ def test_report_figures_from_known_log(tmp_path):
     r = analyse(p)
     assert set(KEYS) <= set(r)
     assert r["steps"] == 10
-    assert r["net_forward_m"] == pytest.approx(0.09)  # 9 intervals of 1 cm along +y
+    # G's centroid over the first swing pair (steps 0-2) to the last (7-9): 7 steps of 1 cm,
+    # along the direction of travel (+y; no heading was commanded)
+    assert r["net_forward_m"] == pytest.approx(0.07)
     assert r["forward_per_step_m"] == pytest.approx(0.01)
+    assert r["travel_heading_deg"] == pytest.approx(90.0) and r["heading_error_deg"] is None
+    assert r["outcome"] == "walked", r["outcome_reason"]
     assert r["amplitude_deg_mean"] == pytest.approx(40.0)
     assert r["amplitude_deg_std"] == pytest.approx(1.0)
     assert r["latency_ms_p50"] == pytest.approx(3.0, abs=1e-6)
+    assert r["sensor_delay_ms"] is None  # the log's states do not say when their input was out
     assert r["latency_samples"] == 100  # one per setpoint, not per robot state
     assert r["decode_errors"] == 4 and r["health"]["estimator"]["restarts"] == 1
     assert r["health"]["estimator"]["counters"]["stale_ticks"] == 6
@@ -68,7 +73,42 @@ def test_report_figures_from_known_log(tmp_path):
     assert list(r["robots"]) == ["arm0"] and r["robots"]["arm0"]["travel_m"] == pytest.approx(
         0.199)
     md = markdown(r, plots(p, tmp_path))
-    assert "| 10 | 0.090 |" in md and (tmp_path / "fig9a_path.png").stat().st_size > 1000
+    assert "| 10 | 0.070 |" in md and (tmp_path / "fig9a_path.png").stat().st_size > 1000
+
+
+def test_latency_leaves_the_sensors_own_delay_out(tmp_path):
+    """The object states say which input's measurement they carry and when that input was
+    published: the chain (bus -> robot) is reported apart from the sensor's delay."""
+    p = tmp_path / "run.mcap"
+    log = McapLog(p, flush_s=0.0)
+    rng = np.random.default_rng(1)
+    for k in range(300):
+        t = 10.0 + 0.01 * k
+        delay = 0.008 + 0.001 * rng.standard_normal()  # an IMU model's latency
+        chain = 0.002 + 0.0005 * abs(rng.standard_normal())
+        log.write_bus("rw/1/object/state", m.encode(m.ObjectStateMsg(
+            t_meas=t, q=[0.0] * 5, qd=[0.0] * 5, G=[0.0] * 3, D=[0.0] * 3, C=[0.0] * 3,
+            t_pub=t + delay + 0.0005, input="sensor/imu/object", t_in_pub=t + delay)),
+            1_000_000_000 + 3 * k)
+        log.write_bus("rw/1/robot/arm0/setpoint", m.encode(m.SetpointMsg(
+            t_meas=t, robot_id="arm0", position=[0.0] * 3, velocity=[0.0] * 3,
+            acceleration=[0.0] * 3, deadline=t + 1.0, t_pub=t + delay + 0.001, seq=k)),
+            1_000_000_002 + 3 * k)
+        log.write_bus("rw/1/robot/arm0/state", m.encode(m.RobotStateMsg(
+            t_meas=t + 0.02, robot_id="arm0", position=[0.0] * 3, velocity=[0.0] * 3,
+            sp_seq=k, sp_t_meas=t, sp_t_recv=t + delay + chain + 0.001)),
+            1_000_000_001 + 3 * k)
+    log.close()
+    r = analyse(p)
+    assert r["sensor_delay_ms"] == pytest.approx(8.0, abs=0.3)
+    assert 3.0 <= r["latency_ms_p50"] < 3.6 and r["latency_ms_p99"] < 4.6
+    assert r["latency_total_ms_p50"] == pytest.approx(r["latency_ms_p50"] + 8.0, abs=0.5)
+    assert r["latency_inputs"] == ["sensor/imu/object"] and r["latency_samples"] == 300
+    hops = r["latency_hops_ms"]
+    assert set(hops) == {"sensor", "estimator", "planner", "robot"}
+    assert hops["sensor"]["p50"] == pytest.approx(r["sensor_delay_ms"])
+    assert hops["estimator"]["p50"] == pytest.approx(0.5, abs=1e-6)
+    assert f"the sensor's own delay p50 {r['sensor_delay_ms']:.2f} ms" in markdown(r)
 
 
 def test_report_says_fell(tmp_path):

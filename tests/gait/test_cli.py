@@ -9,7 +9,8 @@ import pytest
 
 from cli.main import main
 
-KEYS = {"steps", "net_forward_m", "forward_per_step_m", "speed_m_s", "amplitude_deg_mean",
+KEYS = {"steps", "net_forward_m", "forward_per_step_m", "travel_heading_deg",
+        "heading_error_deg", "path_turn_deg", "speed_m_s", "amplitude_deg_mean",
         "amplitude_deg_std", "energy_error_rel_rms", "heading_error_deg_max", "fell", "phases",
         "realtime_factor"}
 
@@ -21,6 +22,8 @@ def test_simulate_json_round_trip(capsys, tmp_path):
     out = json.loads(capsys.readouterr().out)
     assert KEYS <= set(out)
     assert out["steps"] == 4 and out["fell"] is False
+    # four WALK steps: one step between the swing pairs, measured along the commanded heading
+    assert out["heading_error_deg"] == pytest.approx(out["travel_heading_deg"] - 90.0)
     assert out["phases"] == ["IDLE", "TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE", "IDLE"]
     assert abs(out["amplitude_deg_mean"] - 40.0) < 2.0
     assert out["realtime_factor"] > 1.0

@@ -326,3 +326,38 @@ def test_link_lost_on_one_vehicle(make_emulator, mocap, arun) -> None:
             await asyncio.gather(r1.close(), r2.close())
 
     arun(main(), 110)
+
+
+def test_px4_landing_on_its_own_makes_the_state_not_ok(make_emulator, mocap, arun) -> None:
+    """PX4's commander lands the vehicle on its own (a failsafe) while the backend streams
+    offboard setpoints: the state says not ok at once, with the mode, and then landed and
+    disarmed: what the planner aborts the gait on."""
+    emu = indoor(make_emulator)
+    robot = robot_for(emu)
+
+    async def main() -> None:
+        feed = asyncio.create_task(mocap(emu, robot.push_mocap))
+        try:
+            await robot.connect()
+            c0 = np.array([0.3, 0.0, 1.2])
+            await robot.prepare(Setpoint(position=c0))
+            st = await robot.state()
+            assert st.ok and st.mode == "OFFBOARD" and st.extras["in_air"]
+            emu.force_land("low battery")
+            t0 = time.monotonic()
+            while (st := await robot.state()).ok:
+                await robot.send(Setpoint(position=c0, deadline=time.monotonic() + 0.2))
+                await asyncio.sleep(0.02)
+                assert time.monotonic() - t0 < 2.0, "the takeover was not seen"
+            assert st.mode == "LAND" and st.extras["watchdog"] == "track"
+            assert any("low battery" in t for t in emu.statustexts)
+            t_end = time.monotonic() + 15
+            while (st.extras["armed"] or st.extras["in_air"]) and time.monotonic() < t_end:
+                await asyncio.sleep(0.1)
+                st = await robot.state()
+            assert not st.extras["armed"] and not st.extras["in_air"] and not st.ok
+        finally:
+            feed.cancel()
+            await robot.close()
+
+    arun(main(), 100)
