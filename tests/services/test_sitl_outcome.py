@@ -30,8 +30,11 @@ def _run_cli(monkeypatch, capsys, setting: str, robot_type: str, duration: float
         return real(*a, **kw, **{k: v for k, v in faults.items() if k != "progress_cb"})
 
     monkeypatch.setattr(sitl, "run_sitl", with_faults)
-    args = argparse.Namespace(setting=setting, robot_type=robot_type, duration=duration,
-                              out=str(out), verbose=False, json=True)
+    config = setting if setting.endswith(".toml") else None
+    args = argparse.Namespace(setting=None if config else setting, config=config,
+                              robot_type=robot_type, estimator="as-configured", world=None,
+                              print_config=False, duration=duration, out=str(out),
+                              verbose=False, json=True)
     rc = sitl.run(args)
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     return rc, err[-1] if err else "", json.loads((out / "report.json").read_text())
@@ -53,12 +56,13 @@ def test_planner_killed_mid_walk_exits_1_and_says_why(tmp_path, monkeypatch, cap
 def test_a_robot_that_never_gets_ready_exits_1_and_says_why(tmp_path, monkeypatch,
                                                            capsys) -> None:
     raw = tomllib.loads(config_for("single-arm-caging").read_text())
-    robot = raw["services"]["robot-arm0"]
-    robot.setdefault("params", {}).setdefault("backend", {})["fault"] = "not_ready"
+    robot = raw["services"]["robot-arm0"]  # the field's arm, as a sim robot that never gets ready
+    robot["robot_type"] = "sim"
+    robot.setdefault("params", {})["backend"] = {"fault": "not_ready"}
     cfg = tmp_path / "never-ready.toml"
     cfg.write_text(tomli_w.dumps(raw))
     out = tmp_path / "run"
-    rc, line, rep = _run_cli(monkeypatch, capsys, str(cfg), "sim", 30.0, out)
+    rc, line, rep = _run_cli(monkeypatch, capsys, str(cfg), "as-configured", 30.0, out)
     assert rc == 1
     assert rep["outcome"] == "no_walk" and rep["steps"] == 0
     why = rep["outcome_reason"]
@@ -86,8 +90,8 @@ def test_a_vehicle_that_lands_mid_walk_exits_1_and_says_why(tmp_path, monkeypatc
             (tmp_path / PX4_FAULTS).write_text(json.dumps({"quad1": {"land": True}}))
             landed.set()
 
-    rc, line, rep = _run_cli(monkeypatch, capsys, "dual-quad-cable", "px4", 20.0, tmp_path,
-                             progress_cb=progress)
+    rc, line, rep = _run_cli(monkeypatch, capsys, "dual-quad-cable", "as-configured", 20.0,
+                             tmp_path, progress_cb=progress)
     assert landed.is_set() and rc == 1
     assert rep["outcome"] == "aborted", rep["outcome_reason"]
     assert any("robot quad1" in r for r in rep["abort_reasons"]), rep["abort_reasons"]
