@@ -265,12 +265,20 @@ def _health(log: RunLog) -> dict[str, dict[str, Any]]:
     return health
 
 
+def _gait_window(log: RunLog) -> tuple[float, float] | None:
+    """[first, last] status time of a moving gait phase, None if the gait never moved."""
+    ts = [float(s["t_meas"]) for s in log.status if s.get("phase") in MOVING]
+    return (min(ts), max(ts)) if ts else None
+
+
 def _robots(log: RunLog) -> dict[str, dict[str, Any]]:
-    """Per robot: states, setpoints, holding, rejections, travel, tracking, how it ended: ok
-    and mode of its last state while it was commanded (up to 0.5 s after its last setpoint:
-    the shutdown after the run, when an arm's program is ended on purpose, is not how the
-    walk left it); a vehicle's thrust, and armed and in the air at the end of the log."""
+    """Per robot: states, setpoints, holding, rejections, travel, tracking, the fraction of
+    its states that held while the gait moved (its service's watchdog: it was not following),
+    how it ended: ok and mode of its last state while it was commanded (up to 0.5 s after its
+    last setpoint: the shutdown after the run, when an arm's program is ended on purpose, is
+    not how the walk left it); a vehicle's thrust, and armed and in the air at the end."""
     robots = {}
+    window = _gait_window(log)
     for rid, states in sorted(log.robot_states.items()):
         pos = np.array([s["position"] for s in states])
         t_sp = max((float(r["t_pub"]) for r in log.setpoint_rows.get(rid, []) if "t_pub" in r),
@@ -284,6 +292,10 @@ def _robots(log: RunLog) -> dict[str, dict[str, Any]]:
                        if len(pos) > 1 else 0.0,
                        "final_ok": bool(last.get("ok", True)),
                        "final_mode": str(last.get("mode", ""))}
+        if window is not None:
+            during = [bool(s.get("holding")) for s in states
+                      if window[0] <= float(s["t_meas"]) <= window[1]]
+            robots[rid]["holding_in_gait"] = float(np.mean(during)) if during else None
         rms, n = _tracking_error(states, log.setpoint_rows.get(rid, []))
         robots[rid]["tracking_error_m_rms"] = rms
         robots[rid]["tracking_samples"] = n
@@ -310,6 +322,9 @@ def _setpoint_silence(log: RunLog) -> dict[str, Any] | None:
     t_last, p_last = rows[-1]
     if p_last in MOVING and t_end - t_last > best["gap_s"]:
         best = {"gap_s": t_end - t_last, "phase": p_last, "t": t_last, "trailing": True}
+    window = _gait_window(log)
+    before = [t for t, _ in rows if window is not None and t <= window[0]]
+    best["before_start_s"] = float(np.max(np.diff(before))) if len(before) > 1 else 0.0
     return best
 
 
@@ -473,6 +488,14 @@ def judge(r: dict[str, Any], expected_robots: list[str] | tuple[str, ...] = (),
     if unheard:
         bad.append(unheard)
     sil = r.get("setpoint_silence") or {}
+    held = [i for i, rb in robots.items() if (rb.get("holding_in_gait") or 0.0) > 0.5]
+    stood = ""
+    if held:
+        pre = float(sil.get("before_start_s", 0.0))
+        stood = (f"{_names(held)} held still through the gait (its watchdog, not following the "
+                 "setpoints)" + (f": the planner sent no setpoint for {pre:.1f} s before the "
+                                 "start" if pre >= SETPOINT_GAP_S else ""))
+        bad.append(stood)
     silence = ""
     if sil.get("gap_s", 0.0) >= SETPOINT_GAP_S:
         silence = (f"the planner sent no setpoint for the last {sil['gap_s']:.1f} s of the log "
@@ -489,20 +512,22 @@ def judge(r: dict[str, Any], expected_robots: list[str] | tuple[str, ...] = (),
     ends = "; ".join(every)
     health = r.get("health", {})
     if r.get("fell"):
-        return "fell", line(f"fell: the object fell after {steps} WALK steps", silence, ends)
+        return "fell", line(f"fell: the object fell after {steps} WALK steps", silence, stood,
+                            ends)
     if r.get("abort_reasons") or "ABORT" in phases:
         why = (r.get("abort_reasons") or ["the gait aborted"])[0]
         at = f"in {r['abort_phase']}, " if r.get("abort_phase") else ""
-        return "aborted", line(f"aborted: {why} ({at}after {steps} WALK steps)", silence, ends)
+        return "aborted", line(f"aborted: {why} ({at}after {steps} WALK steps)", silence,
+                               stood, ends)
     if failure and steps == 0:
-        return "no_walk", line(f"no walk: {failure}", silence, unheard, ends)
+        return "no_walk", line(f"no walk: {failure}", silence, unheard, stood, ends)
     cut = _cut(phases)
     if cut is not None and steps > 0:
         died = health.get("planner", {}).get("restarts", 0) > 0
         head = (f"aborted: the planner restarted in {cut} after {steps} WALK steps (its new "
                 "gait started over in IDLE)" if died else
                 f"aborted: the gait never finished: it stopped in {cut} after {steps} WALK steps")
-        return "aborted", line(head, silence, ends)
+        return "aborted", line(head, silence, stood, ends)
     if steps == 0:
         if not phases:
             head = "no walk: the planner published no gait status"
@@ -516,7 +541,7 @@ def judge(r: dict[str, Any], expected_robots: list[str] | tuple[str, ...] = (),
                 if amp is not None else ""))
         else:
             head = f"no walk: the gait got to {phases[-1]} only"
-        return "no_walk", line(head, failure or "", silence, unheard, ends)
+        return "no_walk", line(head, failure or "", silence, unheard, stood, ends)
     if steps < MIN_STEPS:
         return "no_walk", line(f"no walk: only {steps} WALK steps ({MIN_STEPS} are needed to "
                                "measure progress)", silence, ends)

@@ -27,14 +27,14 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
               reasons: tuple = (), stall: dict | None = None, amplitude: float = 40.0,
               setpoint: float = 40.0, vehicles: dict | None = None, gap: tuple | None = None,
               planner_pids: tuple = (1,), fell: bool = False,
-              arm_tail: tuple | None = None) -> None:
+              arm_tail: tuple | None = None, held: bool = False) -> None:
     """A SITL-like log: the gait's status through `phases` (2 s each, TIP_FORWARD 4 s, WALK as
     long as its steps),
     WALK step events, the truth of G zigzagging `step_m` per step toward `heading_deg`,
     setpoints and robot states (vehicles: id -> (armed, in_air) at the end, flown before;
     otherwise one arm, ok; arm_tail = (ok, mode, commanded): its last second, with setpoints
     to the end or, not commanded, none after the last 1.5 s), setpoints silent for
-    gap = (phase, seconds)."""
+    gap = (phase, seconds) from 0.1 s into the phase."""
     log = McapLog(path, flush_s=0.0)
     ns = [1_000_000_000]
 
@@ -92,8 +92,8 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
     seq = 0
     for tt in np.arange(0.0, t_end, 0.02):
         ph = next(p for p, a, b in spans if a <= tt < b)
-        silent = gap is not None and ph == gap[0] and tt - next(
-            a for p, a, _ in spans if p == gap[0]) < gap[1]
+        silent = gap is not None and ph == gap[0] and 0.1 <= tt - next(
+            a for p, a, _ in spans if p == gap[0]) < 0.1 + gap[1]
         shutdown = arm_tail is not None and not arm_tail[2] and tt > t_end - 1.5
         silent = silent or shutdown
         seq += 0 if silent else 1
@@ -103,13 +103,13 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
                     t_meas=float(tt), robot_id=rid, position=[0.0, 0.0, 1.4],
                     velocity=[0.0] * 3, acceleration=[0.0] * 3, deadline=float(tt) + 0.05,
                     t_pub=float(tt), seq=seq, phase=ph))
-            extra = {}
+            extra = {"holding": held and ph not in ("IDLE",)}
             if arm_tail is not None and tt > t_end - 1.0:
-                extra = {"ok": arm_tail[0], "mode": arm_tail[1]}
+                extra |= {"ok": arm_tail[0], "mode": arm_tail[1]}
             if end is not None:  # a vehicle: flying until the last second, then as given
                 last = tt > t_end - 1.0
-                extra = {"thrust_pct": 27.0, "armed": end[0] if last else True,
-                         "in_air": end[1] if last else True}
+                extra |= {"thrust_pct": 27.0, "armed": end[0] if last else True,
+                          "in_air": end[1] if last else True}
             put(f"rw/1/robot/{rid}/state", m.RobotStateMsg(
                 t_meas=float(tt), robot_id=rid, position=[0.0, 0.0, 1.4], velocity=[0.0] * 3,
                 sp_seq=seq, sp_t_meas=float(tt), sp_t_recv=float(tt) + 0.002, **extra))
@@ -210,6 +210,17 @@ def test_an_arm_is_judged_as_the_walk_left_it_not_by_the_shutdown(tmp_path) -> N
     # after its last setpoint the arm's program was ended on purpose (the run's shutdown)
     finished = outcome(tmp_path, arm_tail=(False, "finished", False))
     assert finished["outcome"] == "walked", finished["outcome_reason"]
+
+
+def test_a_robot_that_held_through_the_gait_is_named_with_the_silence_before(tmp_path):
+    """The planner went silent before the start (a service compiling its kernels), the robot's
+    watchdog finished it, and it ignored the gait: the swing-up rocked nothing."""
+    r = outcome(tmp_path, steps=0, phases=("IDLE", "TIP_FORWARD", "SWING_UP", "STOP", "RAISE",
+                                           "IDLE"), gap=("IDLE", 1.8), held=True)
+    assert r["outcome"] == "no_walk"
+    assert ("arm0 held still through the gait (its watchdog, not following the setpoints): "
+            "the planner sent no setpoint for 1.8 s before the start") in r["outcome_reason"]
+    assert r["robots"]["arm0"]["holding_in_gait"] == pytest.approx(1.0)
 
 
 def test_a_fall_is_fell(tmp_path) -> None:
