@@ -114,18 +114,19 @@ def test_simulate_two_steps(capsys):
 
 
 def test_table_rows_walk_next_to_the_paper(capsys):
-    """Each row is a closed-loop run through simulate's own arguments (two steps here): no row
+    """Each row is a closed-loop run through simulate's own arguments (four steps here, the
+    fewest the stride is measured over): no row
     falls or overshoots the asked amplitude, large-steel walks forward at it (the slimmer
     objects need more steps to settle; a stalled swing-up lowers the setpoint); the paper's
     figures beside."""
     from cli.commands.table import MOAI, PAPER, ROW_KEYS
 
-    d = json_of(capsys, "table", "--steps", "2")
+    d = json_of(capsys, "table", "--steps", "4")
     rows = d["rows"]
     assert len(rows) == 10 and all(set(ROW_KEYS) <= set(r) for r in rows)
     for r in rows:
         asked = MOAI[2] if r["object"] == "moai" else 40.0
-        assert not r["fell"] and r["steps"] == 2, r
+        assert not r["fell"] and r["steps"] == 4, r
         assert 0 < r["sim_amplitude_deg"] < asked + 5.0, r
         if r["object"] == "large-steel":
             assert r["sim_net_forward_m"] > 0 and abs(r["sim_amplitude_deg"] - asked) < 2, r
@@ -247,7 +248,7 @@ BAD = [
       "--loss", "1.5"], "--loss: must be in (0, 1)"),
     (["simulate", "--object", "{dir}", "--steps", "2"], "is a directory"),
     (["simulate", "--steps", "2", "--plots", "{file}"], "a file of that name exists"),
-    (["table", "--steps", "1"], "--steps: must be in [2, 100000], got 1"),
+    (["table", "--steps", "3"], "--steps: must be in [4, 100000], got 3"),
     (["cables", "--angle", "0"], "--angle: must be in (0, 180) deg, got 0"),
     (["cables", "--robots", "1000"], "--robots: must be in [1, 16]"),  # at parse time
     (["cables", "--object", "{dir}"], "is a directory"),
