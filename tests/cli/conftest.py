@@ -12,7 +12,7 @@ from services.bus import BusConfig, open_session
 from services.launcher import free_port
 from services.mcaplog import McapLog
 
-STEP_M = 0.012   # the log's walk: C moves this far along +y per step
+STEP_M = 0.012   # the log's walk: the object (C, and G's zigzag) moves this far along +y per step
 N_STEPS = 8
 AMPLITUDE_DEG = 35.0
 
@@ -43,10 +43,12 @@ def run_log(tmp_path):
             t_meas=float(k), kind="step", step=k, phase="WALK", data=rec)), t0 + k * 10**8)
     for k in range(40):
         t = 0.2 * k
-        q = [0.0, 0.01 * k, 0.0, math.radians(20.0), math.radians(AMPLITUDE_DEG) * math.sin(t)]
+        y = STEP_M * t  # one step a second; G zigzags 0.15 m either side of its advance
+        q = [0.0, y, 0.0, math.radians(20.0), math.radians(AMPLITUDE_DEG) * math.sin(t)]
+        g_x = 0.15 * math.cos(math.pi * t)
         log.write_bus("rw/1/sim/truth", m.encode(m.SimTruthMsg(
-            t_meas=t, q=q, qd=[0.0] * 5, G=[0.3, 0.01 * k, 0.0], D=[0.0, 0.01 * k, 0.3],
-            C=[0.0, 0.01 * k, 1.4])), t0 + 10**9 + k * 10**7)
+            t_meas=t, q=q, qd=[0.0] * 5, G=[g_x, y, 0.0], D=[0.0, y, 0.3],
+            C=[0.0, y, 1.4])), t0 + 10**9 + k * 10**7)
         log.write_bus("rw/1/robot/arm0/state", m.encode(m.RobotStateMsg(
             t_meas=t, robot_id="arm0", position=[0.0, 0.01 * k, 1.4], velocity=[0.0] * 3,
             sp_seq=k, sp_t_meas=t - 0.004, sp_t_recv=t)), t0 + 10**9 + k * 10**7 + 1)

@@ -108,9 +108,11 @@ def test_physics_commands(capsys, argv):
     assert d["object"] == "large-steel" and d["nutation_deg"] == 20.0
 
 
-def test_simulate_two_steps(capsys):
-    d = json_of(capsys, "simulate", "--steps", "2")
-    assert d["steps"] == 2 and d["fell"] is False and d["net_forward_m"] > 0
+def test_simulate_four_steps(capsys):
+    """Four steps, the fewest the stride of G is measured over (two swing pairs)."""
+    d = json_of(capsys, "simulate", "--steps", "4")
+    assert d["steps"] == 4 and d["fell"] is False and d["net_forward_m"] > 0
+    assert d["travel_heading_deg"] is not None
 
 
 def test_table_rows_walk_next_to_the_paper(capsys):
@@ -150,8 +152,10 @@ def test_surrogate_energy_grows_with_the_tilt(capsys):
 def test_report_figures_and_plots_from_a_log(capsys, run_log, tmp_path):
     d = json_of(capsys, "report", str(run_log.path), "--plots", str(tmp_path / "plots"))
     assert d["steps"] == run_log.n_steps
-    assert d["net_forward_m"] == pytest.approx((run_log.n_steps - 1) * run_log.step_m)
-    assert d["forward_per_step_m"] == pytest.approx(run_log.step_m)
+    # G's centroid over the first swing pair to the last: n - 3 steps along +y
+    assert d["net_forward_m"] == pytest.approx((run_log.n_steps - 3) * run_log.step_m, rel=0.02)
+    assert d["forward_per_step_m"] == pytest.approx(run_log.step_m, rel=0.02)
+    assert d["travel_heading_deg"] == pytest.approx(90.0, abs=2.0)
     assert d["amplitude_deg_mean"] == pytest.approx(run_log.amplitude_deg)
     assert d["latency_ms_p50"] == pytest.approx(4.0, abs=0.01)
     assert sorted(Path(p).name for p in d["plots"]) == ["fig9a_path.png",
