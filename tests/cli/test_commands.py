@@ -108,24 +108,27 @@ def test_physics_commands(capsys, argv):
     assert d["object"] == "large-steel" and d["nutation_deg"] == 20.0
 
 
-def test_simulate_two_steps(capsys):
-    d = json_of(capsys, "simulate", "--steps", "2")
-    assert d["steps"] == 2 and d["fell"] is False and d["net_forward_m"] > 0
+def test_simulate_four_steps(capsys):
+    """Four steps, the fewest the stride of G is measured over (two swing pairs)."""
+    d = json_of(capsys, "simulate", "--steps", "4")
+    assert d["steps"] == 4 and d["fell"] is False and d["net_forward_m"] > 0
+    assert d["travel_heading_deg"] is not None
 
 
 def test_table_rows_walk_next_to_the_paper(capsys):
-    """Each row is a closed-loop run through simulate's own arguments (two steps here): no row
+    """Each row is a closed-loop run through simulate's own arguments (four steps here, the
+    fewest the stride is measured over): no row
     falls or overshoots the asked amplitude, large-steel walks forward at it (the slimmer
     objects need more steps to settle; a stalled swing-up lowers the setpoint); the paper's
     figures beside."""
     from cli.commands.table import MOAI, PAPER, ROW_KEYS
 
-    d = json_of(capsys, "table", "--steps", "2")
+    d = json_of(capsys, "table", "--steps", "4")
     rows = d["rows"]
     assert len(rows) == 10 and all(set(ROW_KEYS) <= set(r) for r in rows)
     for r in rows:
         asked = MOAI[2] if r["object"] == "moai" else 40.0
-        assert not r["fell"] and r["steps"] == 2, r
+        assert not r["fell"] and r["steps"] == 4, r
         assert 0 < r["sim_amplitude_deg"] < asked + 5.0, r
         if r["object"] == "large-steel":
             assert r["sim_net_forward_m"] > 0 and abs(r["sim_amplitude_deg"] - asked) < 2, r
@@ -149,8 +152,10 @@ def test_surrogate_energy_grows_with_the_tilt(capsys):
 def test_report_figures_and_plots_from_a_log(capsys, run_log, tmp_path):
     d = json_of(capsys, "report", str(run_log.path), "--plots", str(tmp_path / "plots"))
     assert d["steps"] == run_log.n_steps
-    assert d["net_forward_m"] == pytest.approx((run_log.n_steps - 1) * run_log.step_m)
-    assert d["forward_per_step_m"] == pytest.approx(run_log.step_m)
+    # G's centroid over the first swing pair to the last: n - 3 steps along +y
+    assert d["net_forward_m"] == pytest.approx((run_log.n_steps - 3) * run_log.step_m, rel=0.02)
+    assert d["forward_per_step_m"] == pytest.approx(run_log.step_m, rel=0.02)
+    assert d["travel_heading_deg"] == pytest.approx(90.0, abs=2.0)
     assert d["amplitude_deg_mean"] == pytest.approx(run_log.amplitude_deg)
     assert d["latency_ms_p50"] == pytest.approx(4.0, abs=0.01)
     assert sorted(Path(p).name for p in d["plots"]) == ["fig9a_path.png",
@@ -247,7 +252,7 @@ BAD = [
       "--loss", "1.5"], "--loss: must be in (0, 1)"),
     (["simulate", "--object", "{dir}", "--steps", "2"], "is a directory"),
     (["simulate", "--steps", "2", "--plots", "{file}"], "a file of that name exists"),
-    (["table", "--steps", "1"], "--steps: must be in [2, 100000], got 1"),
+    (["table", "--steps", "3"], "--steps: must be in [4, 100000], got 3"),
     (["cables", "--angle", "0"], "--angle: must be in (0, 180) deg, got 0"),
     (["cables", "--robots", "1000"], "--robots: must be in [1, 16]"),  # at parse time
     (["cables", "--object", "{dir}"], "is a directory"),
