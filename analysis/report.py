@@ -1,6 +1,6 @@
 """The report of a run, from its MCAP log alone (complete or torn).
 
-First the outcome (`judge`): walked, degraded, aborted, fell or no_walk, with a one-line reason
+First the outcome (`judge`): walked, degraded, aborted, fell, no_walk or invalid, with a reason
 that names the cause. Then the columns of the paper's table: steps, the net forward distance and
 distance per step of the object's contact point G (dynamics.walk, as `rockwalk simulate`
 computes them), the travel heading, the heading error and the turn of the path, the spinning
@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from analysis.truth import estimator_accuracy, world_invariants
 from dynamics.walk import MIN_STEPS, stride
 from services.mcaplog import is_complete, iter_messages, log_files
 
@@ -29,7 +30,7 @@ KEYS = ("outcome", "outcome_reason", "steps", "net_forward_m", "forward_per_step
         "travel_heading_deg", "heading_error_deg", "path_turn_deg", "amplitude_deg_mean",
         "amplitude_deg_std", "latency_ms_p50", "latency_ms_p99", "sensor_delay_ms",
         "decode_errors", "fell", "log_complete", "robots")
-OUTCOMES = ("walked", "degraded", "aborted", "fell", "no_walk")
+OUTCOMES = ("walked", "degraded", "aborted", "fell", "no_walk", "invalid")
 OK_OUTCOMES = ("walked", "degraded")  # `rockwalk sitl` exits 0 for these only
 AMPLITUDE_SHORTFALL_DEG = 2.0  # degraded when the WALK amplitude is further below the setpoint
 SIDEWAYS_DEG = 45.0            # not walked when the travel is further off the commanded heading
@@ -426,8 +427,22 @@ def analyse(path: str | Path) -> dict[str, Any]:
         "torn_files": [f.name for f in log.files if not is_complete(f)],
         "topics": dict(log.topics),
     }
+    inv = world_invariants(log.truth)
+    report["slip_ratio"] = inv["slip_ratio"] if inv else None
+    report["constraint_residual_max"] = inv["constraint_residual_max"] if inv else None
+    report["world"] = inv
+    acc = estimator_accuracy(log.truth, log.state)
+    inputs = sorted(k for k in log.topics if k.startswith("rw/1/sensor/"))
+    report["estimator"] = {"backend": _estimator_backend(log.state), "inputs": inputs,
+                           **({} if acc is None else acc)}
     report["outcome"], report["outcome_reason"] = judge(report)
     return report
+
+
+def _estimator_backend(states: list[dict]) -> str | None:
+    """Which estimator made the object states (their `source`: filter, truth)."""
+    srcs = sorted({str(s.get("source")) for s in states if s.get("source")})
+    return "+".join(srcs) if srcs else None
 
 
 def _names(ids: list[str]) -> str:
@@ -473,8 +488,10 @@ def judge(r: dict[str, Any], expected_robots: list[str] | tuple[str, ...] = (),
     """The outcome of a run and its one-line reason, from its report (and, for `rockwalk sitl`,
     the robots its deployment has and why the run itself failed before the walk, if it did).
 
-    walked: WALK steps with net progress along the commanded heading (or the direction of
-    travel), within SIDEWAYS_DEG of it, no abort, not fallen, every robot ended as it must;
+    invalid: the SITL world broke its invariants (it slid, or its input jumped): nothing it
+    measured counts; walked: WALK steps with net progress along the commanded heading (or the
+    direction of travel), within SIDEWAYS_DEG of it, no abort, not fallen, every robot ended
+    as it must;
     degraded: the same, but the WALK amplitude more than AMPLITUDE_SHORTFALL_DEG below the
     gait's setpoint or the swing-up stalled (the gait lowered its setpoint); aborted: the gait
     aborted, the planner died mid-gait, or a robot did not end as it must; fell; no_walk: no
@@ -511,6 +528,12 @@ def judge(r: dict[str, Any], expected_robots: list[str] | tuple[str, ...] = (),
 
     ends = "; ".join(every)
     health = r.get("health", {})
+    world = r.get("world")
+    if world and not world.get("invariants_ok", True):
+        return "invalid", line(
+            f"invalid: the world broke its invariants (slip ratio {world['slip_ratio']:.3f}, "
+            f"constraint residual {1e3 * world['constraint_residual_max']:.2f} mm): no figure "
+            f"of this run counts; {steps} WALK steps")
     if r.get("fell"):
         return "fell", line(f"fell: the object fell after {steps} WALK steps", silence, stood,
                             ends)
@@ -615,7 +638,27 @@ def markdown(report: dict[str, Any], plots: list[str] | None = None) -> str:
               f"- phases: {' -> '.join(str(p) for p in r['phases'])}",
               f"- abort reasons: {r['abort_reasons'] or 'none'}",
               f"- decode errors: {r['decode_errors']}; log complete: {r['log_complete']}; "
-              f"motion from {r['motion_source']}", "",
+              f"motion from {r['motion_source']}"]
+    w = r.get("world")
+    if w:
+        lines.append(f"- the world's invariants: slip ratio {w['slip_ratio']:.4f} (the contact "
+                     f"point's path {w['contact_path_m']:.2f} m over the arc its rim rolled "
+                     f"{w['rim_arc_m']:.2f} m), largest constraint residual "
+                     f"{1e3 * w['constraint_residual_max']:.3f} mm, slide "
+                     f"{1e3 * w['slide_m']:.3f} mm: "
+                     + ("they hold" if w["invariants_ok"] else "BROKEN"))
+    est = r.get("estimator") or {}
+    if est.get("samples"):
+        lines.append(f"- estimator ({est.get('backend')}, on {', '.join(est['inputs'])}) "
+                     f"against the truth: spin {est['rms_phi_deg']:.2f} deg, nutation "
+                     f"{est['rms_theta_deg']:.2f} deg, precession {est['rms_psi_deg']:.2f} deg, "
+                     f"G {1e3 * est['rms_G_m']:.1f} mm rms")
+    subs = r.get("substitutions") or []
+    if subs:
+        lines.append(f"- SITL of {r.get('deployment')}: " + "; ".join(
+            f"{s['key']} -> {s['now'] if not isinstance(s['now'], dict) else '(added)'}"
+            for s in subs))
+    lines += ["",
               "| service | in | out | decode errors | deadline misses | restarts | counters |",
               "|---|---|---|---|---|---|---|"]
     for name, h in r["health"].items():

@@ -27,14 +27,15 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
               reasons: tuple = (), stall: dict | None = None, amplitude: float = 40.0,
               setpoint: float = 40.0, vehicles: dict | None = None, gap: tuple | None = None,
               planner_pids: tuple = (1,), fell: bool = False,
-              arm_tail: tuple | None = None, held: bool = False) -> None:
+              arm_tail: tuple | None = None, held: bool = False, slide: float = 0.0) -> None:
     """A SITL-like log: the gait's status through `phases` (2 s each, TIP_FORWARD 4 s, WALK as
     long as its steps),
     WALK step events, the truth of G zigzagging `step_m` per step toward `heading_deg`,
     setpoints and robot states (vehicles: id -> (armed, in_air) at the end, flown before;
     otherwise one arm, ok; arm_tail = (ok, mode, commanded): its last second, with setpoints
     to the end or, not commanded, none after the last 1.5 s), setpoints silent for
-    gap = (phase, seconds) from 0.1 s into the phase."""
+    gap = (phase, seconds) from 0.1 s into the phase; the world's contact path `slide` longer
+    than the arc its rim rolled."""
     log = McapLog(path, flush_s=0.0)
     ns = [1_000_000_000]
 
@@ -87,7 +88,8 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
         put("rw/1/sim/truth", m.SimTruthMsg(
             t_meas=float(tt), q=[0.0, 0.0, 0.0, th, 0.0], qd=[0.0] * 5,
             G=[float(gxy[0]), float(gxy[1]), 0.0], D=[0.0, 0.0, 0.3], C=[0.0, 0.0, 1.4],
-            fell=bool(fell and tt > t_end - 1.0)))
+            fell=bool(fell and tt > t_end - 1.0), rim_arc_m=0.3 * float(tt),
+            contact_path_m=0.3 * (1.0 + slide) * float(tt)))
     robots = vehicles or {"arm0": None}
     seq = 0
     for tt in np.arange(0.0, t_end, 0.02):
@@ -221,6 +223,19 @@ def test_a_robot_that_held_through_the_gait_is_named_with_the_silence_before(tmp
     assert ("arm0 held still through the gait (its watchdog, not following the setpoints): "
             "the planner sent no setpoint for 1.8 s before the start") in r["outcome_reason"]
     assert r["robots"]["arm0"]["holding_in_gait"] == pytest.approx(1.0)
+
+
+def test_a_world_that_slid_makes_the_run_invalid(tmp_path) -> None:
+    """A figure that rests on a broken invariant does not count: the world's contact point went
+    23 % farther than its rim rolled, so the walk's own figures are not the object's."""
+    ok = outcome(tmp_path)
+    assert ok["outcome"] == "walked" and ok["slip_ratio"] == pytest.approx(1.0)
+    assert ok["world"]["invariants_ok"]
+    r = outcome(tmp_path, slide=0.23)
+    assert r["outcome"] == "invalid" and r["slip_ratio"] == pytest.approx(1.23)
+    assert r["outcome_reason"].startswith("invalid: the world broke its invariants (slip "
+                                          "ratio 1.230")
+    assert "BROKEN" in markdown(r)
 
 
 def test_a_fall_is_fell(tmp_path) -> None:
