@@ -51,6 +51,16 @@ class Parser(argparse.ArgumentParser):
     def error(self, message: str):  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        """As argparse's, and `given`: the dests of the options the user wrote (a default
+        cannot be told from a value written out otherwise)."""
+        argv = list(sys.argv[1:] if args is None else args)
+        ns, rest = super().parse_known_args(argv, namespace)
+        words = {a.split("=", 1)[0] for a in argv if a.startswith("-")}
+        given = {act.dest for act in self._actions if words & set(act.option_strings)}
+        ns.given = set(getattr(ns, "given", set())) | given
+        return ns, rest
+
 
 METAVARS = {"deg": "DEG", "m": "M", "s": "S", "ms": "MS", "Hz": "HZ", "kg": "KG", "N": "NEWTON",
             "m/s": "M/S", "m/s^2": "M/S2", "J": "J"}

@@ -106,6 +106,7 @@ class SimConfig:
     chunk: int = 10              # DAE steps per planner update (state rate 1 / (chunk dt))
     record_every: int = 1        # keep every n-th chunk in the time series
     alloc_every: int = 10        # robot targets / cable tensions every n-th chunk (10 Hz)
+    team: dict = field(default_factory=dict)  # planner.allocation.team_for_setting options
 
     def validate(self) -> None:
         if self.setting not in SETTINGS:
@@ -194,7 +195,8 @@ class ClosedLoopSim:
             from planner import allocation
             self._alloc = allocation
             self.team = allocation.team_for_setting(self.scfg.setting, obj,
-                                                    math.radians(self.gcfg.nutation))
+                                                    math.radians(self.gcfg.nutation),
+                                                    **self.scfg.team)
             self.formation = allocation.FormationHeading(allocation.heading_from_psi(
                 float(q[2])))
         except ImportError:  # pragma: no cover - before the cables module landed

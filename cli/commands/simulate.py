@@ -39,8 +39,18 @@ FRICTION = Range(0.0, None)
 SEED = Range(integer=True)
 
 
+# what a deployment file gives when `--config` is used (these options then stay unset)
+FROM_CONFIG = ("setting", "object", "nutation", "amplitude", "tilt_mode", "tilt_time",
+               "friction", "loss")
+
+
 def add_arguments(p) -> None:
     """The options of `rockwalk simulate` (also the source of `table`'s simulate arguments)."""
+    p.add_argument("--config", metavar="FILE",
+                   help="simulate a deployment file's setting, object, [gait] and team, with "
+                        "the rolling loss of its SITL world (sim/worlds/SETTING.toml); then "
+                        "--setting, --object, --nutation, --amplitude, --tilt-mode, "
+                        "--tilt-time, --friction and --loss must not be given")
     add_setting_arg(p)
     add_object_arg(p)
     number(p, "--nutation", NUTATION, "nutation target theta at phi = 0", default=20.0)
@@ -84,13 +94,41 @@ def simulate_args(argv: list[str]):
     return p.parse_args(argv)
 
 
+def _from_config(args) -> tuple:
+    """(object, GaitConfig, setting, team options, loss) of `--config FILE`."""
+    from services.config import ConfigError, load_deployment
+    from services.sitl import load_toml, world_file
+
+    given = [k for k in FROM_CONFIG if k in getattr(args, "given", ())]
+    if given:
+        raise CliError("--config takes " + ", ".join("--" + k.replace("_", "-") for k in given)
+                       + " from the deployment file: leave " + ("it" if len(given) == 1
+                                                                else "them") + " out")
+    try:
+        dep = load_deployment(args.config)
+        obj, gcfg = dep.load_object(), dep.gait_config()
+    except ConfigError as e:
+        raise CliError(str(e)) from None
+    setting = dep.deployment.setting
+    loss = args.loss
+    wf = world_file(setting)
+    if wf.is_file():
+        loss = float(load_toml(wf, "world file").get("world", {}).get("loss", loss))
+    return obj, gcfg, setting, dict(dep.deployment.team), loss
+
+
 def simulate(args, show_progress: bool = True):
     """Run one closed-loop simulation from parsed arguments; returns (sim, result)."""
-    obj = load_object_arg(args.object)
-    if args.plots:
-        plots_dir(args.plots)
     from planner.gait import GaitConfig
     from sim.closedloop import ClosedLoopSim, SimConfig
+
+    if args.config:
+        obj, gcfg, setting, team, loss = _from_config(args)
+    else:
+        obj, setting, team, loss = load_object_arg(args.object), args.setting, {}, args.loss
+        gcfg = None
+    if args.plots:
+        plots_dir(args.plots)
 
     guidance = None
     if args.heading is not None:
@@ -100,11 +138,11 @@ def simulate(args, show_progress: bool = True):
     elif args.circle is not None:
         guidance = {"circle": args.circle}
     try:
-        gcfg = GaitConfig(nutation=args.nutation, amplitude=args.amplitude, loss_guess=args.loss,
-                          tilt_mode=args.tilt_mode, tilt_time=args.tilt_time,
-                          friction=args.friction)
-        scfg = SimConfig(setting=args.setting, loss=args.loss, latency_ms=args.latency_ms,
-                         noise=args.noise, seed=args.seed)
+        gcfg = gcfg or GaitConfig(nutation=args.nutation, amplitude=args.amplitude,
+                                  loss_guess=args.loss, tilt_mode=args.tilt_mode,
+                                  tilt_time=args.tilt_time, friction=args.friction)
+        scfg = SimConfig(setting=setting, loss=loss, latency_ms=args.latency_ms,
+                         noise=args.noise, seed=args.seed, team=team)
         observer = None
         if args.estimator:
             from sim.estimated import make_estimated_observer

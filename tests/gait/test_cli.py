@@ -58,3 +58,22 @@ def test_table_json_rows_next_to_paper(capsys):
     assert large20["paper_forward_per_step_cm"] == 1.07
     assert not any(r["fell"] for r in rows)
     assert large20["sim_forward_per_step_cm"] > 0.5
+
+
+def test_simulate_a_deployment_walks_its_own_gait(capsys):
+    """`simulate --config FILE`: the deployment's setting, object, [gait] and team (here the
+    single-arm field file: 25 deg along y_g) in closed loop, as SITL runs it with the world."""
+    from services.config import load_deployment
+    from services.sitl import field_file
+
+    cfg = field_file("single-arm-caging")
+    gait = load_deployment(cfg).gait_config()
+    assert main(["simulate", "--config", str(cfg), "--steps", "6", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["steps"] == 6 and not out["fell"]
+    assert out["amplitude_deg_mean"] == pytest.approx(gait.amplitude, abs=2.0)
+    assert out["slip_ratio"] == pytest.approx(1.0, abs=1e-6)
+    # an option the file decides is refused, not silently overridden
+    assert main(["simulate", "--config", str(cfg), "--amplitude", "40"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--amplitude from the deployment file" in err
