@@ -1,7 +1,10 @@
 """The service base: lifecycle, work queue, periodic tick, health at 1 Hz, clean stop.
 
-Lifecycle: start (open the bus, `setup()` declares subscriptions) -> ready (liveliness token
-`rw/1/alive/<name>`, health state "ready") -> run (messages from zenoh threads are queued and
+Lifecycle: warm-up (`warm_up()`: every compiled kernel the service will use is compiled or
+loaded from numba's cache, at normal priority and before the bus opens) -> start (open the bus,
+`setup()` declares subscriptions) -> ready (liveliness token `rw/1/alive/<name>`, health state
+"ready"; from here a kernel compiled or loaded is one the warm-up missed: a warning names it and
+the health counts it, `late_kernels`) -> run (messages from zenoh threads are queued and
 handled here, one at a time, with `tick(now)` at `tick_hz`) -> stop on SIGTERM/SIGINT
 (`teardown()`, health state "stopping", session closed). No service waits on another.
 """
@@ -54,8 +57,18 @@ class ServiceBase:
         self.bus: Bus | None = None
         self.deadline_misses = 0
         self.extra_counters: dict[str, int] = {}
+        self.warmup: Any = None  # services.kernels.WarmUp of the last run
+        self._kernels: Any = None  # the kernel signatures at ready (services.kernels)
+        self._late_watch: Any = None
 
     # --- hooks -------------------------------------------------------------------------------
+    def warm_up(self) -> dict | None:
+        """Run the service's per-message computation on synthetic data of the real types (the
+        pure packages' warm-ups, with this deployment's objects and configs), so every
+        compiled kernel it will use is compiled or loaded before ready. Runs before the bus
+        opens: no I/O here. Returns what it did, for the log (None: nothing to warm)."""
+        return None
+
     def setup(self) -> None:
         """Declare subscriptions, publishers, queryables."""
 
@@ -90,6 +103,7 @@ class ServiceBase:
         )
 
     def publish_health(self) -> None:
+        self._check_kernels()
         if self.bus is not None:
             self.bus.put(Keys.health(self.name), self.health())
 
@@ -100,11 +114,62 @@ class ServiceBase:
         mode = self.bus_mode
         return Bus(open_session(self.dep.bus(mode)), self.name)
 
+    def run_warm_up(self) -> Any:
+        """warm_up() timed, with the kernels it brought in (services.kernels.WarmUp), logged."""
+        from services import kernels
+
+        self.warmup = kernels.timed_warm_up(self.warm_up)
+        if self.warmup.signatures or self.warmup.detail:
+            self.log.info("warm-up: %s", self.warmup.summary())
+        return self.warmup
+
+    def _watch_kernels(self) -> None:
+        """From ready on: every kernel signature compiled or loaded is a late one."""
+        from services import kernels
+
+        self._kernel_table = kernels.dispatchers()
+        self._kernel_modules = len(sys.modules)
+        self._kernels = kernels.signatures()
+        self._kernel_count = sum(len(s) for s in self._kernels.values())
+        if self._late_watch is None:
+            self._late_watch = kernels.CompileWatch(on_compile=self._late_compile).__enter__()
+
+    def _late_compile(self, c: Any) -> None:
+        """numba compiled a kernel after ready (in the compiling thread): say how long the
+        service stood still for it."""
+        self.count("late_compile_ms", int(c.seconds * 1e3))
+        self.log.warning("compiled %s%s after ready: %.2f s", c.kernel, c.args, c.seconds)
+
+    def _check_kernels(self) -> None:
+        """At each health tick: name any kernel signature that appeared since ready (a cheap
+        count first; the table of kernels is rebuilt only when modules were imported)."""
+        if self._kernels is None:
+            return
+        from services import kernels
+
+        if len(sys.modules) != self._kernel_modules:
+            self._kernel_table = kernels.dispatchers()
+            self._kernel_modules = len(sys.modules)
+        n = sum(len(d.overloads) for d in self._kernel_table.values())
+        if n == self._kernel_count:
+            return
+        now = kernels.signatures()
+        late = kernels.new_signatures(self._kernels, now)
+        self._kernels = now
+        self._kernel_count = sum(len(s) for s in now.values())
+        if late:
+            self.count("late_kernels", len(late))
+            self.log.warning("kernel(s) compiled or loaded after ready (the warm-up misses "
+                             "them): %s", ", ".join(late))
+
     # --- lifecycle ---------------------------------------------------------------------------
     def run(self) -> int:
         # zenoh's callback threads need the GIL to enqueue: a short switch interval keeps a
         # busy main thread from delaying them by the default 5 ms (the bus latency's p99)
         sys.setswitchinterval(0.0005)
+        # at normal priority and before the session: compiling on a cold cache takes tens of
+        # seconds of CPU, which must not starve the machine nor delay the bus
+        self.run_warm_up()
         # before the session opens: zenoh's threads inherit the scheduling policy
         prio = getattr(self.svc, "priority", None)  # a hand-built Service may lack it
         self.sched = apply_priority(prio or parse_priority("", self.kind))
@@ -118,6 +183,7 @@ class ServiceBase:
             # full passes (long gen-2 pauses are a latency tail)
             gc.collect()
             gc.freeze()
+            self._watch_kernels()
             self.bus.liveliness_token(self.name)
             self.state = "ready"
             self.log.info("ready (%s, pid %d, scheduling %s)", self.svc.backend or
@@ -130,6 +196,9 @@ class ServiceBase:
                 self.teardown()
                 self.publish_health()
             finally:
+                if self._late_watch is not None:
+                    self._late_watch.__exit__()
+                    self._late_watch = None
                 self.bus.close()
                 self.log.info("stopped")
         return 0

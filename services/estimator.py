@@ -37,14 +37,9 @@ class EstimatorService(ServiceBase):
         self.c_est: np.ndarray | None = None  # the last estimated C (the cables' hint)
         self.t_last_in = time.monotonic()
 
-    def setup(self) -> None:
-        if self.backend == "truth":
-            # the pass-through is a few microseconds of work: done on the zenoh thread, it
-            # saves the hand-off to the main thread (one scheduling delay less per state)
-            self.bus.subscribe(Keys.SIM_TRUTH, self.handle)
-            return
+    def _estimator(self):
+        """estimator.ObjectEstimator as this deployment configures it."""
         from estimator.filter import EstimatorConfig, ObjectEstimator
-        from services.layout import team
 
         try:
             cfg = EstimatorConfig(**self.p.config)
@@ -52,7 +47,26 @@ class EstimatorService(ServiceBase):
             from services.config import ConfigError
 
             raise ConfigError(f"services.{self.name}.params.config: {e}") from None
-        self.est = ObjectEstimator(self.dep.load_object(), cfg)
+        return ObjectEstimator(self.dep.load_object(), cfg)
+
+    def warm_up(self) -> dict | None:
+        """The filter on synthetic IMU, mocap and C samples (estimator.warmup), a throwaway
+        copy of this deployment's; the truth pass-through compiles nothing."""
+        if self.backend == "truth":
+            return None
+        from estimator.warmup import warm_up
+
+        return warm_up(self._estimator())
+
+    def setup(self) -> None:
+        if self.backend == "truth":
+            # the pass-through is a few microseconds of work: done on the zenoh thread, it
+            # saves the hand-off to the main thread (one scheduling delay less per state)
+            self.bus.subscribe(Keys.SIM_TRUTH, self.handle)
+            return
+        from services.layout import team
+
+        self.est = self._estimator()
         self.team = team(self.dep)
         self.bus.subscribe("rw/1/sensor/imu/*", self.enqueue)
         self.bus.subscribe("rw/1/sensor/mocap/*", self.enqueue)

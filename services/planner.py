@@ -137,14 +137,32 @@ class PlannerService(ServiceBase):
         self.t_status = 0.0
         self.stale = False
 
+    def warm_up(self) -> dict:
+        """The per-state chain on a synthetic walk through every gait phase (planner.warmup),
+        with this deployment's object, gait, team and flight plan (fresh ones)."""
+        from planner.warmup import warm_up
+        from services.layout import q_start, team
+
+        tm = team(self.dep)
+        return warm_up(self.obj, self.dep.gait_config(), tm, q_start(self.dep),
+                       flight=self._flight_plan(tm))
+
+    def _flight_plan(self, tm):
+        """planner.flight.FlightPlan of the deployment's flying robots (None without)."""
+        flyers = {s.robot_id for s in self.dep.robots() if s.robot_type == "px4"}
+        if not flyers:
+            return None
+        from planner.flight import FlightConfig, FlightPlan
+
+        ids = [r.id for r in tm.robots if r.id in flyers]
+        lengths = [r.cable_length if r.attachment == "cable" else None
+                   for r in tm.robots if r.id in flyers]
+        return FlightPlan(ids, lengths, FlightConfig(**dict(self.p.flight)))
+
     def setup(self) -> None:
         from services.layout import team
 
         self.team = team(self.dep)
-        from planner.gait import Gait
-        from services.layout import c_start
-
-        Gait(self.obj, self.dep.gait_config(), c_start(self.dep))  # warm the compiled kernels
         self.bus.subscribe(Keys.OBJECT_STATE, self.enqueue)
         self.robot_seen: dict[str, float] = {}
         self.robot_bad: dict[str, str] = {}
@@ -152,16 +170,8 @@ class PlannerService(ServiceBase):
                       if s.robot_type == "ur"}
         self.edge_stopped = False
         self.robot_pos: dict[str, np.ndarray] = {}
-        self.flight = None
-        flyers = {s.robot_id for s in self.dep.robots() if s.robot_type == "px4"}
-        if flyers:
-            from planner.flight import FlightConfig, FlightPlan
-
-            ids = [r.id for r in self.team.robots if r.id in flyers]
-            lengths = [r.cable_length if r.attachment == "cable" else None
-                       for r in self.team.robots if r.id in flyers]
-            self.flight = FlightPlan(ids, lengths, FlightConfig(**dict(self.p.flight)))
-            self.start_pending = False
+        self.flight = self._flight_plan(self.team)
+        self.start_pending = False
         for r in self.team.robots:
             self.bus.subscribe(Keys.robot_state(r.id), self._on_robot)
         for cmd in COMMANDS:

@@ -69,6 +69,13 @@ class RobotService(ServiceBase):
                 cfg["initial_position"] = initial_robot_positions(self.dep)[self.robot_id]
         return cfg
 
+    def warm_up(self) -> dict:
+        """The start positions (services.layout: the allocation of C at rest), which setup
+        computes: their kernels compiled or loaded before the backend connects."""
+        from services.layout import initial_robot_positions
+
+        return {"start": initial_robot_positions(self.dep)[self.robot_id]}
+
     def setup(self) -> None:
         self._loop_thread.start()
         cfg = self.backend_config()

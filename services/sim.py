@@ -313,6 +313,37 @@ class SimService(ServiceBase):
             self._lock_file.close()
             self._lock_file = None
 
+    def _c_spin(self, obj) -> float:
+        """The rolling resistance: as configured, or (c_spin < 0) from the energy lost per
+        free step, as sim/closedloop calibrates it."""
+        if self.p.c_spin >= 0:
+            return self.p.c_spin
+        from sim.closedloop import calibrate_c_spin
+
+        g = self.dep.gait_config()
+        return calibrate_c_spin(obj, float(g.nutation), float(g.amplitude), self.p.loss)
+
+    def _sensor_models(self, obj, t0: float) -> tuple:
+        """The IMU and mocap models (sim.sensors) as configured, from time t0."""
+        from sim.sensors import ImuModel, ImuSpec, MocapModel, MocapSpec
+
+        return (ImuModel(obj, ImuSpec(**self.p.imu), seed=self.p.seed, t0=t0),
+                MocapModel(obj, MocapSpec(**self.p.mocap), seed=self.p.seed, t0=t0))
+
+    def warm_up(self) -> dict:
+        """World.advance, the truth and the sensor models on a synthetic motion (sim.warmup),
+        with a throwaway world of this deployment's object, step and rolling resistance."""
+        from services.layout import q_start
+        from sim.warmup import warm_up
+
+        obj = self.dep.load_object()
+        world = World(obj, q_start(self.dep), lambda ps: ps[0], dt=1.0 / self.p.rate_hz,
+                      c_spin=self._c_spin(obj), t0=0.0,
+                      fall_nutation=math.radians(self.p.fall_nutation_deg))
+        sensors = self._sensor_models(obj, 0.0) if self.p.sensors == "models" else ()
+        return warm_up(world, tick_hz=self.tick_hz, max_steps=int(0.05 * self.p.rate_hz) + 2,
+                       sensors=sensors)
+
     def setup(self) -> None:
         from planner.allocation import c_from_robots
         from services.layout import c_start, q_start, team
@@ -333,12 +364,8 @@ class SimService(ServiceBase):
             return np.asarray(c_from_robots(tm, positions, c_hint=hint,
                                             taut=self.p.cables == "rigid")[0], float)
 
-        c_spin = self.p.c_spin
-        if c_spin < 0:  # from the energy lost per free step, as sim/closedloop calibrates it
-            from sim.closedloop import calibrate_c_spin
-
-            g = self.dep.gait_config()
-            c_spin = calibrate_c_spin(obj, float(g.nutation), float(g.amplitude), self.p.loss)
+        c_spin = self._c_spin(obj)
+        if self.p.c_spin < 0:
             self.log.info("rolling resistance c_spin = %.4g N m s (loss %.3f per free step)",
                           c_spin, self.p.loss)
         self.world = World(obj, q_start(self.dep), c_of, dt=1.0 / self.p.rate_hz,
@@ -347,12 +374,7 @@ class SimService(ServiceBase):
         self._resume()
         self.imu_model = self.mocap_model = None
         if self.p.sensors == "models":
-            from sim.sensors import ImuModel, ImuSpec, MocapModel, MocapSpec
-
-            t0 = self.world.t
-            self.imu_model = ImuModel(obj, ImuSpec(**self.p.imu), seed=self.p.seed, t0=t0)
-            self.mocap_model = MocapModel(obj, MocapSpec(**self.p.mocap), seed=self.p.seed,
-                                          t0=t0)
+            self.imu_model, self.mocap_model = self._sensor_models(obj, self.world.t)
         for rid in order:
             if rid not in self.px4:  # a px4 vehicle's truth drives the world instead
                 self.bus.subscribe(Keys.robot_state(rid), self.enqueue)
