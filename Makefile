@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml requirements.lock
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -c requirements.lock -e ".[dev]"
+	@echo "compiling the kernels every service uses into numba's cache (a minute or two once)"
+	$(BIN)/rockwalk warmup --quiet
 	@touch $(STAMP)
 
 # Tools the tests use from Debian: docker-compose validates the compose files (the tests skip
@@ -41,8 +43,10 @@ test: $(STAMP) $(TOOLS)
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not slow and not sitl"
 	$(BIN)/python -m pytest -q -m "sitl and not slow"
 
+# bench_*.py: a script's folder is first on Python's path, so no bench may be named like a
+# package (bench/estimator.py would be imported as the estimator package)
 bench: $(STAMP)
-	@for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b --json || exit 1; done
+	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b --json || exit 1; done
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -40,7 +40,9 @@ WORKDIR /var/lib/rockwalk
 ENV RW_RUN_DIR=/var/lib/rockwalk/runs \
     NUMBA_CACHE_DIR=/home/rockwalk/.cache/numba \
     PYTHONUNBUFFERED=1
-# Compile the DAE kernels once at build time so a service starts in seconds.
-RUN python -c "import dynamics.dae"
+# Compile every kernel the services use (each service's warm-up, for every deployment file in
+# the image) into NUMBA_CACHE_DIR once at build time, so a service starts in seconds; it prints
+# how long that took.
+RUN rockwalk warmup --quiet /etc/rockwalk/*.toml /etc/rockwalk/sitl/*.toml
 ENTRYPOINT ["tini", "--", "rockwalk"]
 CMD ["--help"]

@@ -20,6 +20,8 @@ def register(sub) -> None:
     p.add_argument("configs", nargs="*", metavar="CONFIG",
                    help="deployment TOML files (default: services/configs/*.toml and "
                         "docker/config/*.toml)")
+    p.add_argument("--quiet", action="store_true",
+                   help="print only the summary line (and the deployments skipped)")
     add_json_flag(p)
     p.set_defaults(func=run)
 
@@ -71,6 +73,8 @@ def run(args) -> int:
         rows.extend(done)
         if not args.json:
             for r in done:
+                if args.quiet and "skipped" not in r:
+                    continue
                 what = (f"skipped: {r['skipped']}" if "skipped" in r else
                         f"{r['seconds']:6.2f} s  {r['compiled']:3d} compiled  "
                         f"{r['loaded']:3d} from the cache")

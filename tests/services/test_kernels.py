@@ -76,8 +76,11 @@ def test_warmup_command_runs_every_services_warm_up(tmp_path):
     assert out["deployments"] == 2 and out["seconds"] > 0
     skipped = {s["service"] for s in out["skipped"]}
     assert "planner" in skipped and all("arm7" in s["skipped"] for s in out["skipped"])
-    r = _warmup(str(ROOT / "services/configs/single-arm-caging.toml"))
-    assert r.returncode == 0 and "service warm-ups of 1 deployments in" in r.stdout
+    r = _warmup(str(ROOT / "services/configs/single-arm-caging.toml"), str(bad), "--quiet")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()  # the skipped, and the summary with its time
+    assert all("skipped: " in ln for ln in lines[:-1]) and len(lines) == 3, lines
+    assert "service warm-ups of 2 deployments in" in lines[-1] and "2 skipped" in lines[-1]
 
 
 def test_warmup_command_bad_input_is_one_line(tmp_path):

@@ -12,7 +12,7 @@ Figures (each measured after warming up the JIT, in one process):
 - the same figures per CPU-second of this process (`..._per_cpu_s`), and the load average: on a
   machine shared with other jobs the wall figures drop, the CPU ones much less.
 
-    python bench/dae.py --json [--seconds 20] [--batch 1000]
+    python bench/bench_dae.py --json [--seconds 20] [--batch 1000]
 """
 
 from __future__ import annotations
@@ -125,8 +125,8 @@ def main() -> int:
     ap.add_argument("--numpy-steps", type=int, default=300, help="steps of the numpy baseline")
     a = ap.parse_args()
     if a.seconds <= 0 or a.batch <= 0 or a.batch_steps <= 0 or a.numpy_steps <= 0:
-        print("bench/dae.py: error: --seconds, --batch, --batch-steps and --numpy-steps must be "
-              "> 0", file=sys.stderr)
+        print("bench/bench_dae.py: error: --seconds, --batch, --batch-steps and --numpy-steps "
+              "must be > 0", file=sys.stderr)
         return 2
     rt, rt_driver = single(a.seconds)
     bsteps = batch(a.batch, a.batch_steps)

@@ -13,7 +13,7 @@ the dropout (at its end); the mean timing error of the step events (end and midd
 against the events of the truth; updates/s = samples pushed per second of wall time spent in the
 estimator (push + state calls; CPU time of this single-threaded process).
 
-    python bench/estimator.py --json [--duration 20] [--seed 1]
+    python bench/bench_estimator.py --json [--duration 20] [--seed 1]
 """
 
 from __future__ import annotations

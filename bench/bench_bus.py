@@ -1,6 +1,6 @@
 """Bus benchmark: end-to-end latency in a running SITL and the logger's sustained rate.
 
-    python bench/bus.py --json
+    python bench/bench_bus.py --json
     -> {"latency_ms_p50", "latency_ms_p99", "logger_msgs_per_s", ...}
 
 latency: sensor sample (the sim's measurement, t_meas) -> estimator -> planner -> setpoint

@@ -14,7 +14,7 @@ The same parts the SITL run steps, called directly in one loop on a simulated cl
 The vehicles start in the slack formation in offboard, hooked; then pre-tension, the gait,
 `stop` at --duration, raise, slacken; the run ends at LAND (or when the object fell).
 
-    .venv/bin/python bench/px4_walk.py [--config services/configs/dual-quad-cable-px4.toml]
+    .venv/bin/python bench/bench_px4_walk.py [--config services/configs/dual-quad-cable-px4.toml]
         [--duration 60] [--latency-ms 20] [--gait KEY=VALUE]... [--flight KEY=VALUE]...
         [--px4 NAME=VALUE]... [--emulator KEY=VALUE]... [--json]
 

@@ -10,7 +10,8 @@ the required rate reports loss and latency there. Also: transport
 latency (emulator send -> bridge decode, both on CLOCK_MONOTONIC) and the decode-only capacity of
 the codec + reassembly in this process (no transport).
 
-    python bench/can.py --json [--rate 1000] [--duration 4] [--transport both|socketcand|slcan]
+    python bench/bench_can.py --json [--rate 1000] [--duration 4]
+                              [--transport both|socketcand|slcan]
 """
 
 from __future__ import annotations
@@ -27,8 +28,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-# this file is bench/can.py: keep bench/ off the path so `import can` finds python-can
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != ROOT / "bench"]
 sys.path.insert(0, str(ROOT))
 
 from firmware_bridge.can_codec import FRAMES_PER_SAMPLE, ImuCodec, raw_from_si  # noqa: E402
