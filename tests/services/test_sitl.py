@@ -110,3 +110,45 @@ def test_every_setting_walks_in_sitl(tmp_path, setting):
     assert rep["amplitude_deg_std"] < 1.5
     assert rep["net_forward_m"] > 0.1
     assert "RAISE" in rep["phases"]
+
+
+def _warm_ups(launch_log) -> dict[str, str]:
+    """Each service's warm-up line in the run's launch.log (services/base.py)."""
+    out = {}
+    for line in launch_log.read_text().splitlines():
+        if "warm-up: " in line and line.startswith("["):
+            out[line[1:line.index("]")].strip()] = line.split("warm-up: ", 1)[1]
+    return out
+
+
+@pytest.mark.sitl
+def test_the_first_run_with_an_empty_kernel_cache_walks(tmp_path, monkeypatch):
+    """A fresh machine's first run: no compiled kernel cached (a fresh NUMBA_CACHE_DIR for the
+    launched services). Every service compiles its kernels in its warm-up, before it says
+    ready, so once the gait starts the planner's setpoints never pause longer than the
+    robot's hold time (a kernel first compiled at TIP_FORWARD once held them back for 3 s)
+    and no service compiles or loads a kernel after ready."""
+    from analysis.report import RunLog
+    from services.config import load_deployment
+
+    cache = tmp_path / "numba-cache"
+    cache.mkdir()
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
+    out = tmp_path / "run"
+    rep = run_sitl("single-arm-caging", "sim", 20.0, out)
+    warm = _warm_ups(out / "launch.log")
+    # the cache was empty: the warm-ups compiled the kernels, into it
+    assert "compiled, " in warm.get("planner", "") and " 0 compiled" not in warm["planner"], warm
+    assert any(cache.rglob("*.nbi")), "nothing was compiled into the fresh cache"
+    assert not rep["fell"] and rep["abort_reasons"] == [], rep["abort_reasons"]
+    assert "WALK" in rep["phases"] and rep["steps"] >= 3, rep["phases"]
+    hold = load_deployment(out / "deployment.toml").service("robot-arm0").params.hold_after_s
+    sps = sorted(RunLog(out / "run.mcap").setpoint_rows["arm0"], key=lambda s: s["t_pub"])
+    i0 = next(i for i, s in enumerate(sps) if s["phase"] == "TIP_FORWARD")
+    t = [s["t_pub"] for s in sps[i0:]]  # from the gait's start to the end of the run
+    assert len(t) > 100
+    gap = max(b - a for a, b in zip(t[:-1], t[1:], strict=True))
+    assert gap < hold, f"the setpoints paused {gap:.2f} s after the gait started"
+    assert rep["health"]["robot-arm0"]["counters"].get("holds", 0) == 0
+    for name, h in rep["health"].items():
+        assert h["counters"].get("late_kernels", 0) == 0, (name, h["counters"])
