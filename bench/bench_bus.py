@@ -1,6 +1,6 @@
 """Bus benchmark: end-to-end latency in the SITL `make sitl` runs and the logger's rate.
 
-    python bench/bus.py --json
+    python bench/bench_bus.py --json
     -> {"latency_ms_p50", "latency_ms_p99", "logger_msgs_per_s", ...}
 
 latency: the chain `make sitl` runs (the dual-quad-cable field deployment in SITL: the mocap
