@@ -46,7 +46,7 @@ def motion(obj, seconds: float, nutation_deg: float = 20.0, amplitude_deg: float
     refs[..., 4] = -c_amplitude * w * w * np.sin(w * ts)
     traj = np.empty((n, 10))
     dae.rk4_run(y, np.array(obj.params, float), refs, np.zeros(3), 0.0, DT, traj,
-                np.empty((0, 4)))
+                np.empty((0, 4)), np.empty(0))
     return DT * np.arange(1, n + 1), traj
 
 

@@ -126,7 +126,7 @@ def warm_up(obj: ObjectModel, config: GaitConfig, team: Team, q0: np.ndarray,
         refs[..., 2:4] = v[:, :2].reshape(chunk, 3, 2)
         refs[..., 4:6] = a[:, :2].reshape(chunk, 3, 2)
         dae.rk4_run(y, params, refs, np.zeros(3), c_spin, DT, np.empty((0, 10)),
-                    np.empty((0, 4)))
+                    np.empty((0, 4)), np.empty(0))
         t += chunk * DT
         if not np.all(np.isfinite(y)):
             break

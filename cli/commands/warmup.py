@@ -20,7 +20,8 @@ def register(sub) -> None:
                         "setting's field file)")
     p.add_argument("--quiet", action="store_true",
                    help="print only the summary line (and the deployments skipped)")
-    add_json_flag(p)
+    add_json_flag(p, ("seconds", "deployments", "services", "compiled", "loaded", "skipped",
+                      "warm_ups"))
     p.set_defaults(func=run)
 
 

@@ -33,6 +33,7 @@ CALLED_IN = {
     "emulate ur": "tests/ur/test_ur_cli.py",
     "emulate-imu": "tests/can/test_cli.py", "imu-listen": "tests/can/test_cli.py",
     "sitl": "tests/services/test_sitl.py (marked sitl: the second run of `make test`)",
+    "warmup": "tests/services/test_kernels.py",
 }
 
 
@@ -272,6 +273,7 @@ BAD = [
     (["imu-listen", "--interface", "bogus", "--duration", "600"],
      "'bogus' is not a python-can interface"),
     (["sitl", "--duration", "0"], "--duration: must be in (0, 86400] s"),
+    (["warmup", "/nonexistent/d.toml"], "no such deployment file: /nonexistent/d.toml"),
 ]
 
 
