@@ -150,7 +150,7 @@ def _world_child(conn, config: str, mode: str) -> None:
     conn.send(starts)
     g = dep.gait_config()
     c_spin = calibrate_c_spin(obj, float(g.nutation), float(g.amplitude), 0.04)
-    world = World(obj, q_start(dep), lambda ps: ps[0], dt=1e-3, c_spin=c_spin, t0=T0)
+    world = World(obj, q_start(dep), lambda ps, c, g: ps[0], dt=1e-3, c_spin=c_spin, t0=T0)
     if mode == "sensors":  # an open-loop stream for the estimator: rock and walk
         from sim.sensors import ImuModel, ImuSpec, MocapModel, MocapSpec, scripted_walk
 
@@ -257,7 +257,7 @@ def _planner(svc, conn, clock: Clock, ready) -> dict:
             pos = sp.position if isinstance(sp, SetpointMsg) else p
             bus.deliver(Keys.robot_state(rid), RobotStateMsg(
                 t_meas=t, robot_id=rid, position=list(pos), velocity=[0.0] * 3, mode="sim",
-                ok=True))
+                ok=True, armed=True, in_air=True))  # a vehicle flies (the planner checks)
         if svc.gait is None:
             conn.send((t, None, None, None))  # before the gait: C held where it is
         else:
