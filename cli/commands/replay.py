@@ -35,7 +35,9 @@ def run(args) -> int:
     bus = Bus(connect(args.router, timeout=3.0), "replay")
     topics = None if args.all else (tuple(args.topics) if args.topics else INPUTS)
     try:
-        res = replay(path, lambda k, d: bus.put_raw(k, d), args.speed, topics, args.restamp)
+        # reliably (congestion control BLOCK): a replay must not lose what the log holds
+        res = replay(path, lambda k, d: bus.put_raw(k, d, block=True), args.speed, topics,
+                     args.restamp)
     finally:
         bus.close()
     emit(res if args.json else {k: v for k, v in res.items() if k != "topics"}, args.json,
