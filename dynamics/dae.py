@@ -157,6 +157,7 @@ def _solve(tr, at, x0, x1, v0, v1, v2, v3, v4, p, ref, fext, c_spin, alpha):
 
 
 ROLL_TOL = 1e-9  # m: C off its reference by more than this is brought back by rolling
+ROLL_MAX = 0.005  # m: at most this much per step; the rest of a larger jump is a slide (counted)
 
 
 @_inline
@@ -217,7 +218,9 @@ def _project_t(y, tr, at, p, ref):
     Position: C off its reference (an input that jumped, a projection of a robot's state) is
     brought back by *rolling*, the configuration change of least kinetic metric that keeps
     the rim point at G in place (A_G dq = 0, up to two Newton steps, the angles move), so the
-    object never slides to meet its input; the last round-off is put on x_D, y_D so that C as
+    object never slides to meet its input (up to ROLL_MAX per step: what is left of an input
+    that jumped farther is a slide, and counted as one); the last round-off is put on x_D, y_D
+    so that C as
     `c_position` evaluates it lands on the reference bit for bit where the floating-point grid
     allows (that residual translation is `slide`, m). Velocity: the correction of least kinetic
     energy onto A q_dot = (0, 0, v_C) (Gauss's principle: what an impulse at G and C does).
@@ -227,9 +230,11 @@ def _project_t(y, tr, at, p, ref):
     e1 = ref[1] - (x1 + at[21])
     res_c = math.sqrt(e0 * e0 + e1 * e1)
     for _ in range(2):
-        if e0 * e0 + e1 * e1 <= ROLL_TOL * ROLL_TOL:
+        ee = e0 * e0 + e1 * e1
+        if ee <= ROLL_TOL * ROLL_TOL:
             break
-        dq = _mass_weighted(at, 0.0, 0.0, e0, e1)
+        k = 1.0 if ee <= ROLL_MAX * ROLL_MAX else ROLL_MAX / math.sqrt(ee)
+        dq = _mass_weighted(at, 0.0, 0.0, k * e0, k * e1)
         x0 += dq[0]
         x1 += dq[1]
         q2 += dq[2]

@@ -361,7 +361,10 @@ def locate_c_taut(anchors: np.ndarray, lengths: np.ndarray, hint: np.ndarray,
     at rest while it rolls, so C moves on the sphere about G through the hint; with one or two
     cables C is then the point on the rods *and* that sphere (a world that prescribes C's
     horizontal position while the object sets its height keeps the object's C on the rods),
-    the one nearest to the hint; where they do not meet, the nearest point on the rods."""
+    the one nearest to the hint. Where they do not meet the object cannot be on every rod at
+    once: the cables are not all taut, and C is where the slack-capable model puts it
+    (locate_c: the hint itself when it is within every cable's reach), never a point of the
+    rods the object cannot reach."""
     P = np.asarray(anchors, float).reshape(-1, 3)
     L = np.asarray(lengths, float).reshape(-1)
     h = np.asarray(hint, float).reshape(3)
@@ -378,6 +381,8 @@ def locate_c_taut(anchors: np.ndarray, lengths: np.ndarray, hint: np.ndarray,
                 cands = [] if c is None else [c]
             else:
                 cands = _sphere_triple([P[0], P[1], g], [float(L[0]), float(L[1]), rho])
+            if not cands:
+                return locate_c(P, L, h)
         if not cands and n == 1:
             cands = [_nearest_on_sphere(h, P[0], float(L[0]))]
         elif not cands and n == 2:

@@ -111,8 +111,16 @@ class EstimatorService(ServiceBase):
                 self.t_c = t_c
                 # cables as taut rods (what the gait relies on), C where they meet the sphere
                 # about the estimated contact point through the estimated C
-                c, _ = c_from_robots(self.team, [self.robot_pos[i] for i in ids],
-                                     c_hint=self.c_est, taut=True, contact=self.g_est)
+                from planner.cables import CableError
+
+                try:
+                    c, _ = c_from_robots(self.team, [self.robot_pos[i] for i in ids],
+                                         c_hint=self.c_est, taut=True, contact=self.g_est)
+                except CableError as e:  # robots farther apart than their cables: no C
+                    self.count("c_unlocated")
+                    if self.extra_counters["c_unlocated"] in (1, 100, 10000):
+                        self.log.warning("no C from the robots: %s", e)
+                    return
                 self.est.push_control_point(t_c, np.asarray(c, float))
 
     def _publish(self, t: float, source_key: str, t_in_pub: float) -> None:

@@ -371,3 +371,24 @@ def test_taut_cables_hold_c_on_the_v_circle_where_slack_ones_would_let_it_float(
     c3, t3 = locate_c_taut(P3, np.ones(3), np.array([0.0, 0.3, 1.0]))
     assert all(t3) and np.allclose(np.linalg.norm(P3 - c3, axis=1), 1.0, atol=1e-9)
     assert c3[2] < 1.6  # the apex below the anchors, nearer the hint
+
+
+def test_rods_the_object_cannot_reach_leave_c_where_the_object_has_it():
+    """locate_c_taut with the object's contact point: where the rods' circle does not meet the
+    sphere about G through C (the object cannot be on both rods), the cables are not both taut
+    and C is where the slack-capable model puts it (the object's own C, within reach), not a
+    point of the rods metres away."""
+    from planner.cables import locate_c_taut
+
+    P = np.array([[-0.6, 0.0, 2.0], [0.6, 0.0, 2.0]])
+    L = np.array([1.0, 1.0])
+    c_obj = np.array([0.0, 0.1, 1.3])       # inside both cables' reach
+    g = np.array([0.0, 0.0, 2.0])   # the sphere about g through c lies inside the rods' circle
+    c, taut = locate_c_taut(P, L, c_obj, contact=g)
+    assert np.allclose(c, c_obj) and not any(taut)
+    # where they meet, C is on both rods and on the sphere
+    g2 = np.array([0.0, 0.4, 0.0])
+    c2, taut2 = locate_c_taut(P, L, c_obj, contact=g2)
+    assert all(taut2)
+    assert np.allclose(np.linalg.norm(P - c2, axis=1), L)
+    assert np.linalg.norm(c2 - g2) == pytest.approx(np.linalg.norm(c_obj - g2))

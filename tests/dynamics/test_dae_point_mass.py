@@ -194,3 +194,24 @@ def test_batch_steps_each_object_like_rk4_run():
             assert T1 + V1 < T0 + V0
         res_v, res_c = integrate.constraint_residual(objs[i], y, R[i])
         assert res_v < 1e-13 and res_c < 1e-12
+
+
+def test_a_reference_that_jumps_far_is_met_without_blowing_up_and_counted_as_a_slide():
+    """An input that jumps by half a metre (a world whose robots' C leapt) moves the object by
+    at most ROLL_MAX of rolling per step; the rest is a slide, which the step's stats count,
+    so a run that rests on it is flagged rather than integrated into nonsense."""
+    obj = PRESETS["large-steel"]
+    p = np.array(obj.params)
+    y = release_state(obj, 0.7, 0.2)
+    c = dae.c_position(y[:5], obj.params)
+    n = 50
+    refs = np.zeros((n, 3, 6))
+    refs[..., 0], refs[..., 1] = c[0] + 0.5, c[1] - 0.3
+    stats = np.zeros(dae.N_STATS)
+    dae.rk4_run(y, p, refs, np.zeros(3), 0.0, 1e-3, np.empty((0, 10)), np.empty((0, 4)),
+                stats)
+    assert np.all(np.isfinite(y)) and abs(y[3]) < 1.5
+    assert stats[dae.STAT_SLIDE] > 0.4          # the jump, counted as what it is
+    assert stats[dae.STAT_RES_C] > 0.5          # and the residual that shows it
+    c1 = dae.c_position(y[:5], obj.params)[:2]
+    assert np.allclose(c1, refs[-1, 2, :2], atol=1e-9)
