@@ -80,6 +80,9 @@ class Limits:
 
 
 Ports = Callable[[str], int]  # ("udp" | "tcp") -> a free port on 127.0.0.1
+# backend keys of every robot: its limits, and how long its service waits for it at start
+COMMON_KEYS = frozenset({"fence_min", "fence_max", "max_speed", "connect_timeout_s",
+                         "prepare_timeout_s"})
 
 
 class Robot(ABC):
@@ -97,6 +100,8 @@ class Robot(ABC):
     fixed_base: bool = False
     wants_mocap: bool = False
     emulator: str = ""
+    # the keys of its backend table it reads (besides COMMON_KEYS): anything else is a typo
+    config_keys: frozenset[str] = frozenset()
 
     @classmethod
     def sitl_endpoint(cls, config: Mapping[str, Any], index: int, ports: Ports

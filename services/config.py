@@ -385,6 +385,25 @@ def _check_nested(path: Path, dep: DeploymentSection, gait: dict[str, Any],
                 _check_dataclass(s.params.imu, ImuSpec, f"{where}.imu")
             if s.params.mocap:
                 _check_dataclass(s.params.mocap, MocapSpec, f"{where}.mocap")
+            for kind, table in s.params.emulators.items():  # the emulated hardware's physics
+                if kind == "px4":
+                    from sim.px4_emulator import MultirotorParams
+
+                    _check_dataclass(table, MultirotorParams, f"{where}.emulators.px4")
+                elif kind == "sim":
+                    from firmware_bridge.robot import COMMON_KEYS, robot_class
+
+                    _check_keys(table, sorted(robot_class("sim").config_keys | COMMON_KEYS),
+                                f"{where}.emulators.sim")
+                else:
+                    raise ConfigError(f"{where}.emulators: no emulated physics for '{kind}' "
+                                      "(px4 or sim)")
+        elif s.kind == "robot":  # the backend table: the keys its robot type reads
+            from firmware_bridge.robot import COMMON_KEYS, robot_class
+
+            cls = robot_class(s.robot_type)
+            _check_keys(dict(s.params.backend), sorted(cls.config_keys | COMMON_KEYS),
+                        f"{where}.backend")
         elif s.kind == "imu":  # the bridge's own checks (a python-can interface, node id)
             from firmware_bridge.imu_can import BridgeConfig
 

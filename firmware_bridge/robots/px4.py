@@ -78,6 +78,11 @@ class Px4Robot(Robot):
     hold_brake_s, yaw_deg, px4_params, connect_timeout_s, health_timeout_s. Feed the mocap with
     push_mocap() (indoors the position estimate, and so arming, depends on it)."""
 
+    config_keys = frozenset({
+        "connection", "attachment_offset", "takeoff_altitude_m", "approach_speed",
+        "setpoint_rate_hz", "vision_rate_hz", "vision", "mocap_max_age_s", "telemetry_rate_hz",
+        "hold_after_s", "land_after_s", "hold_brake_s", "yaw_deg", "px4_params",
+        "health_timeout_s"})
     flies = True
     wants_mocap = True
     emulator = "px4"

@@ -29,6 +29,9 @@ from firmware_bridge.robot import Robot, RobotError, RobotState, Setpoint, regis
 class SimRobot(Robot):
     """First-order-lag robot model with latency; time is the machine's monotonic clock."""
 
+    config_keys = frozenset({"tau", "latency", "feedforward", "initial_position", "state_file",
+                             "fault"})
+
     def __init__(self, robot_id: str, config: dict[str, Any]) -> None:
         super().__init__(robot_id, config)
         self.tau = float(config.get("tau", 0.02))

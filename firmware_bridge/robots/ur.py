@@ -155,6 +155,14 @@ def _vec(x: Any, n: int, name: str) -> np.ndarray:
 class URRobot(Robot):
     """A UR arm holding C (caging) or a cable anchor, through ur_rtde."""
 
+    config_keys = frozenset({
+        "host", "model", "base_position", "base_rotation", "base_yaw_deg", "tcp",
+        "tcp_orientation", "servo", "rate_hz", "lookahead_s", "gain", "setpoint_timeout_s",
+        "extrapolate_max_s", "max_jump_m", "joint_speed_margin", "move_speed", "move_accel",
+        "watchdog_hz", "servo_smoothing", "servo_speed_frac", "servo_accel", "link_timeout_s",
+        "reconnect_period_s", "auto_recover", "max_recoveries", "unlock_timeout_s",
+        "dashboard_port", "reach_margin", "z_min", "z_max",
+        "edge_margin_m"})  # the planner's stop distance to the workspace edge
     fixed_base = True
     emulator = "ur"
 

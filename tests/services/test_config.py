@@ -58,6 +58,14 @@ def test_bad_fields_are_named(tmp_path, body, field):
      "[services.s.params.mocap]", "rat", "rate"),
     ('[services.l]\nkind = "logger"\nparms = { out = "x.mcap" }\n', "[services.l]", "parms",
      "params"),
+    ('[services.r]\nkind = "robot"\nrobot_type = "ur"\nrobot_id = "arm0"\n'
+     'params = { backend = { lookahead_time = 0.1 } }\n', "[services.r.params.backend]",
+     "lookahead_time", "lookahead_s"),
+    ('[services.r]\nkind = "robot"\nrobot_type = "px4"\nrobot_id = "quad0"\n'
+     'params = { backend = { conection = "udpin://0.0.0.0:14540" } }\n',
+     "[services.r.params.backend]", "conection", "connection"),
+    ('[services.s]\nkind = "sim"\nparams = { emulators = { px4 = { mas = 0.25 } } }\n',
+     "[services.s.params.emulators.px4]", "mas", "mass"),
 ])
 def test_an_unknown_key_names_file_section_key_and_the_close_match(tmp_path, body, section,
                                                                      key, near):
