@@ -6,7 +6,8 @@ allowed key when there is one ("did you mean 'amplitude'?").
     [deployment]  name, setting, object, team (options of planner.allocation.team_for_setting)
     [bus]         router = "tcp/127.0.0.1:7447"
     [gait]        planner.gait.GaitConfig's fields (and its validate())
-    [services.<name>]  kind = router|sim|estimator|planner|robot|logger, backend, robot_type,
+    [services.<name>]  kind = router|sim|estimator|planner|robot|logger|mocap|imu|viz, backend,
+                       robot_type,
                        robot_id, restart, [services.<name>.params] (checked per kind; the
                        planner's flight, the estimator's config and the sim's imu and mocap
                        against their dataclasses; a robot's backend table is the backend's)
@@ -31,7 +32,7 @@ import msgspec
 from services.bus import DEFAULT_ROUTER, BusConfig
 from services.sched import PriorityError, parse_priority
 
-KINDS = ("router", "sim", "estimator", "planner", "robot", "logger", "mocap", "imu")
+KINDS = ("router", "sim", "estimator", "planner", "robot", "logger", "mocap", "imu", "viz")
 
 
 class ConfigError(ValueError):
@@ -166,15 +167,29 @@ class ImuParams(_S):
     options: dict[str, Any] = msgspec.field(default_factory=dict)
 
 
+class VizParams(_S):
+    """The live server (services/viz.py): Foxglove's WebSocket protocol on host:port (port 0:
+    any free one), the scene and the state topics of the log at rate_hz (the latest message of
+    each topic per frame; older ones are dropped, never queued), at most `backlog` messages
+    buffered per client (the oldest dropped first); the operator's commands as Foxglove
+    services, each a query on the planner's queryables answered within command_timeout_s."""
+
+    host: str = "127.0.0.1"
+    port: int = 8765
+    rate_hz: float = 20.0
+    backlog: int = 64
+    command_timeout_s: float = 3.0
+
+
 PARAMS: dict[str, type[_S]] = {
     "router": RouterParams, "sim": SimParams, "estimator": EstimatorParams,
     "planner": PlannerParams, "robot": RobotParams, "logger": LoggerParams,
-    "mocap": MocapParams, "imu": ImuParams,
+    "mocap": MocapParams, "imu": ImuParams, "viz": VizParams,
 }
 BACKENDS: dict[str, tuple[str, ...]] = {
     "router": ("embedded",), "sim": ("dae",), "estimator": ("truth", "filter"),
     "planner": ("gait",), "robot": ("",), "logger": ("mcap",),
-    "mocap": ("motioncapture",), "imu": ("can",),
+    "mocap": ("motioncapture",), "imu": ("can",), "viz": ("foxglove",),
 }
 
 
@@ -415,6 +430,21 @@ def _check_nested(path: Path, dep: DeploymentSection, gait: dict[str, Any],
                 raise ConfigError(f"{where}: {e}") from None
 
 
+def _check_viz(p: VizParams, where: str) -> None:
+    """The live server's limits: a host, a TCP port, a frame rate the tick loop can keep."""
+    if not p.host.strip():
+        raise ConfigError(f"{where}.host: empty; give an address to listen on (127.0.0.1)")
+    if not 0 <= p.port <= 65535:
+        raise ConfigError(f"{where}.port: {p.port} is not a TCP port (0-65535; 0: any free one)")
+    if not (math.isfinite(p.rate_hz) and 0.0 < p.rate_hz <= 100.0):
+        raise ConfigError(f"{where}.rate_hz: {p.rate_hz} must be in (0, 100] Hz")
+    if not 1 <= p.backlog <= 100_000:
+        raise ConfigError(f"{where}.backlog: {p.backlog} must be in 1..100000 messages")
+    if not (math.isfinite(p.command_timeout_s) and 0.0 < p.command_timeout_s <= 60.0):
+        raise ConfigError(f"{where}.command_timeout_s: {p.command_timeout_s} must be in "
+                          "(0, 60] s")
+
+
 def load_deployment(path: str | Path) -> Deployment:
     """Read and validate a deployment TOML file."""
     path = Path(path)
@@ -474,6 +504,8 @@ def load_deployment(path: str | Path) -> Deployment:
         params = _convert(sec.params, PARAMS[sec.kind], f"{where}.params")
         if sec.kind == "sim" and params.cables not in ("rigid", "slack"):
             raise ConfigError(f"{where}.params.cables: '{params.cables}' is not rigid or slack")
+        if sec.kind == "viz":
+            _check_viz(params, f"{where}.params")
         try:
             parse_priority(sec.priority, sec.kind)
         except PriorityError as e:

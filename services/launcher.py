@@ -2,10 +2,11 @@
 
 Start order: the router first (and its port accepting), then the others in file order; a
 service that exits unexpectedly is restarted with exponential backoff (0.5 s doubling to 10 s,
-reset after 10 s of good running); shutdown is ordered (planner first so the robots hold, the
-robots next so they finish on a live emulator, then the world and the sensor bridges, the
-logger and the router last), SIGTERM then SIGKILL after a grace period. All output goes to one
-stream, each line prefixed with its service's name.
+reset after 10 s of good running); shutdown is ordered (the live server first so that no
+operator command arrives during it, the planner next so the robots hold, the robots next so
+they finish on a live emulator, then the world and the sensor bridges, the logger and the
+router last), SIGTERM then SIGKILL after a grace period. All output goes to one stream, each
+line prefixed with its service's name.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from typing import IO
 
 from services.config import Deployment
 
-STOP_ORDER = ("planner", "estimator", "robot", "sim", "mocap", "imu", "logger", "router")
+STOP_ORDER = ("viz", "planner", "estimator", "robot", "sim", "mocap", "imu", "logger", "router")
 
 
 def stop_groups(procs: list[Proc]) -> list[list[Proc]]:

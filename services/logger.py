@@ -1,5 +1,6 @@
 """The logger: every `rw/**` message into MCAP, wire bytes untouched, with its schema, plus the
-Foxglove visual topics (object, robots, cables, G path) derived from the state messages.
+Foxglove visual topics (services/viz.py's scene: object, robots, cables, C's target, G path)
+derived from the state messages.
 
 The zenoh callback only enqueues (key, bytes, arrival time); the main thread writes. The file
 is flushed chunk by chunk (see services.mcaplog), so a SIGKILL loses at most the last chunk.
@@ -11,7 +12,7 @@ import time
 
 from services.base import ServiceBase
 from services.mcaplog import McapLog
-from services.messages import DecodeError, ObjectStateMsg, RobotStateMsg, decode
+from services.messages import DecodeError
 from services.viz import FRAME_TRANSFORM_SCHEMA, SCENE_TOPIC, SCENE_UPDATE_SCHEMA, TF_TOPIC, Scene
 
 
@@ -47,12 +48,7 @@ class LoggerService(ServiceBase):
         if self.scene is None:
             return
         try:
-            if key == "rw/1/object/state":
-                m = decode(ObjectStateMsg, data)
-                self.scene.object_state(m.q, m.G, m.D, m.C)
-            elif key.startswith("rw/1/robot/") and key.endswith("/state"):
-                m = decode(RobotStateMsg, data)
-                self.scene.robot_state(m.robot_id, m.position)
+            self.scene.feed(key, data)
         except DecodeError:
             self.count("decode_errors_seen")
 

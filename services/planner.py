@@ -5,7 +5,8 @@ Each object state (`rw/1/object/state`) updates the gait and, at once, the C tar
 the current time is allocated to the robots and published on `rw/1/robot/<id>/setpoint` with the
 state's measurement time and a deadline `deadline_s` ahead. Commands: queryables
 `rw/1/ctl/planner/<cmd>` (start, stop, abort, reset, heading {deg}, waypoint {x, y},
-circle {radius}, status), answered with the gait's own dict. Safety
+circle {radius}, status), answered with the gait's own dict; the status message (`status_hz`)
+carries C's last target (`c_target`) for the scene. Safety
 (docs/architecture.md): while the
 object state is stale (`stale_s`) no setpoint goes out (the robots hold on their watchdogs) and
 a walking gait aborts to a hold; so does it when a robot's state goes stale (that robot is not
@@ -163,6 +164,7 @@ class PlannerService(ServiceBase):
         self.last_state: ObjectState | None = None
         self.t_status = 0.0
         self.stale = False
+        self.c_target: list[float] | None = None  # C's last target, in the status (the scene)
 
     def warm_up(self) -> dict:
         """The per-state chain on a synthetic walk through every gait phase (planner.warmup),
@@ -300,6 +302,7 @@ class PlannerService(ServiceBase):
         from planner.allocation import allocate, force_at_c
 
         c = self.gait.sample(now)
+        self.c_target = [float(v) for v in c.position]
         y = np.concatenate([state.q, state.qd])
         ref = np.array([c.position[0], c.position[1], c.velocity[0], c.velocity[1],
                         c.acceleration[0], c.acceleration[1]])
@@ -451,6 +454,7 @@ class PlannerService(ServiceBase):
         if now - self.t_status >= 1.0 / self.p.status_hz:
             self.t_status = now
             st = self.gait.status()
+            st["c_target"] = self.c_target
             if self.flight is not None:
                 st["flight"] = self.flight.status()
             self.bus.put(Keys.GAIT_STATUS, GaitStatusMsg(

@@ -23,6 +23,8 @@ def service_class(kind: str) -> type[ServiceBase]:
         from services.mocap import MocapService as C
     elif kind == "imu":
         from services.imu_bridge import ImuBridgeService as C
+    elif kind == "viz":
+        from services.viz import VizService as C
     else:
         raise ConfigError(f"no service of kind '{kind}'")
     return C

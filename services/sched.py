@@ -11,8 +11,9 @@ A service's `priority` (deployment file, per service) is one of
   SITL world: it stands in for hardware, so a busy neighbour must not starve it, but it must
   not delay the chain either).
 - `normal`: the default time-sharing class.
-- `background[:N]`: nice N (default 10): runs when nothing else wants the CPU (the logger;
-  its writer batches, so a late wake-up costs nothing).
+- `background[:N]`: nice N (default 10): runs when nothing else wants the CPU (the logger:
+  its writer batches, so a late wake-up costs nothing; the live server: a late frame is a
+  dropped frame).
 The policy is applied before the zenoh session opens, so zenoh's threads inherit it.
 """
 
@@ -21,7 +22,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-DEFAULT_BY_KIND = {"logger": "background", "sim": "high"}
+DEFAULT_BY_KIND = {"logger": "background", "sim": "high", "viz": "background"}
 
 
 class PriorityError(ValueError):
