@@ -20,7 +20,10 @@ The vehicles start in the slack formation in offboard, hooked; then pre-tension,
 
 Prints steps (WALK step records, as the SITL report counts them), the amplitude at the step
 extremes, each vehicle's thrust % (mean, max) and tracking error (rms of |position - target|
-while taut), the largest nutation, whether the object fell, and the real-time factor.
+while taut), the largest nutation, whether the object fell, the real-time factor, the stride
+of the contact point G (dynamics.walk: net_forward_m, forward_per_step_m, travel_heading_deg,
+heading_error_deg, path_turn_deg, as `rockwalk report`), and the swing-up's steps and seconds
+from the start command to the first WALK step.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ sys.path.insert(0, str(ROOT))
 
 from dynamics import dae  # noqa: E402
 from dynamics.state import ObjectState  # noqa: E402
+from dynamics.walk import stride  # noqa: E402
 from planner.allocation import FormationHeading, allocate, force_at_c, heading_from_psi  # noqa: E402
 from planner.flight import FlightConfig, FlightPlan, slack_point  # noqa: E402
 from planner.gait import Gait  # noqa: E402
@@ -71,9 +75,11 @@ def _kv(items: list[str]) -> dict:
 def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         gait_over: dict | None = None, flight_over: dict | None = None,
         px4_over: dict | None = None, emu_over: dict | None = None,
-        t_end_max: float = 60.0, trace: bool = False, ideal: bool = False) -> dict:
+        t_end_max: float = 60.0, trace: bool = False, ideal: bool = False,
+        keep: bool = False) -> dict:
     """One walk of a deployment file (a field file: as `rockwalk sitl` runs it, with its
-    world); returns the figures (and the trace if asked)."""
+    world); returns the figures (and the trace if asked; keep=True: also the gait under
+    "gait", for analysis)."""
     import tempfile
 
     from cli.commands.sitl import sitl_config
@@ -155,6 +161,9 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
     nerr = [0] * len(vehicles)
     thr: list[list[float]] = [[] for _ in vehicles]
     nut_max = 0.0
+    g_t: list[float] = []  # the contact point's path (truth, 100 Hz): the stride
+    g_xy: list[np.ndarray] = []
+    t_walk0 = math.nan
     wall0 = time.perf_counter()
     next_stream = 0.0
     t_stop = None
@@ -167,6 +176,8 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
             if tr["fell"]:
                 break
             nut_max = max(nut_max, abs(float(tr["q"][3])))
+            g_t.append(t)
+            g_xy.append(np.asarray(tr["G"], float)[:2].copy())
             st = ObjectState(t=t, q=tr["q"], qd=tr["qd"], G=tr["G"], D=tr["D"], C=tr["C"],
                              energy=tr["energy"], energy_osc=tr["energy_osc"], energy_std=0.0,
                              valid=True)
@@ -290,8 +301,19 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
                          "tracking_error_m_rms": math.sqrt(err2[i] / nerr[i]) if nerr[i]
                          else None} for i, rid in enumerate(ids)},
     }
+    # the stride of G over the WALK steps (dynamics.walk, as `rockwalk report` and simulate)
+    guid = gait.heading_ctl.guidance
+    cmd = math.degrees(guid.heading) if guid is not None and guid.mode == "heading" else None
+    st_ = stride(np.array(g_t), np.array(g_xy).reshape(-1, 2), [s.t for s in walk], cmd)
+    sw = [s for s in gait.steps if s.phase == "SWING_UP"]
+    res.update({k: v for k, v in st_.as_dict().items() if k != "displacement_m"})
+    res["swingup_steps"] = len(sw)
+    # from the start command to the first WALK step (tip-forward + swing-up)
+    res["swingup_s"] = (walk[0].t - t_walk0) if walk else None
     if trace:
         res["trace"] = tr_rows
+    if keep:
+        res["gait"] = gait
     return res
 
 

@@ -46,6 +46,8 @@ from planner.trajectory import CTrajectory, Move, min_jerk_duration
 from planner.wrench import contact_force_at_g, friction_usage, lateral_limits, tilt_frame
 
 PHASES = ("IDLE", "TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE", "ABORT")
+# steps over which the contact point's walk gives the direction of travel
+TRAVEL_WINDOW = 8
 
 
 @dataclass
@@ -94,7 +96,9 @@ class GaitConfig:
     heading_integral_gain: float = 0.05  # steer per rad-step of summed heading error
     heading_bias_rate: float = 0.1    # per step: learning rate of the travel-direction bias
     steer_max: float = 0.8            # largest fraction by which one side's tilts are lessened
-    steer_sign: int = 1               # which side to lessen for a positive heading error
+    # which side to lessen for a positive heading error, for WALK tilts whose y_g part points
+    # away from the equilibrium (the gait flips it when the WALK direction's y_g part does)
+    steer_sign: int = 1
     lookahead: float = 0.25           # guidance lookahead (m)
     waypoint_tolerance: float = 0.05  # waypoint reached within (m)
     v_max: float = 1.0                # largest speed of C (m/s)
@@ -157,6 +161,7 @@ class StepRecord:
     heading: float          # walking heading at the last middle (rad)
     heading_error: float    # desired - heading (rad)
     c: np.ndarray = field(default_factory=lambda: np.zeros(3))  # C at the event
+    g: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the contact point G
 
 
 class Gait:
@@ -204,7 +209,7 @@ class Gait:
         self.detector = StepDetector()
         self.heading_ctl = HeadingController(config.heading_gain, config.heading_rate_gain,
                                              config.steer_max, config.lookahead,
-                                             config.steer_sign, config.heading_integral_gain)
+                                             self._steer_sign(), config.heading_integral_gain)
         self._phase = "IDLE"
         self.phases: list[str] = ["IDLE"]
         self.events: list[dict] = []
@@ -217,11 +222,15 @@ class Gait:
         self._middle_headings: list[float] = []
         self._energy_buf: list[float] = []
         self._steer_debt = 0.0
-        self._backward = False
         self._kick_t = math.inf
         self._pending: tuple | None = None
         self._gpos: list[np.ndarray] = []
-        self._bias = 0.0
+        # the directions of travel (`_travel_heading`): of the contact point G (the midpoints
+        # of its chords between successive ends of step, which advance by the stride every
+        # step) and of C' (averaged over two ends of step)
+        self._g_end: np.ndarray | None = None
+        self._track_g = TravelTrack(config.heading_bias_rate)
+        self._track_c = TravelTrack(config.heading_bias_rate)
         self._hold_after: int | None = None
         self._updates = 0
         self._prev_c: np.ndarray | None = None
@@ -523,11 +532,12 @@ class Gait:
                 u = min(u, max(gap, 0.0) / self.energy.kappa)
             self._gpos = (self._gpos + [self._guidance_position(st)])[-10:]
             self._prev_c = self.traj.eval(t)[0][:2]
-            self._update_bias()
+            self._record_travel(st)
+            d = self._track_g.displacement()
             if (phase == "WALK" and self.heading_ctl.guidance is None
                     and self._hold_after is not None and self.walk_steps >= self._hold_after
-                    and len(self._gpos) >= 9):
-                d = self._gpos[-1] - self._gpos[-9]
+                    and d is not None):
+                # hold the direction in which the contact point walked over the window
                 pos = self._gpos[-1]
                 self.heading_ctl.set(Guidance("heading", heading=math.atan2(d[1], d[0]),
                                               origin=(float(pos[0]), float(pos[1]))))
@@ -551,7 +561,8 @@ class Gait:
         self._steer = steer
         self.steps.append(StepRecord(t, ev.index, phase, ev.side, ev.extreme, E, u, steer,
                                      self._travel_heading() if math.isfinite(self._heading)
-                                     else math.nan, herr, points(self.obj, st.q)["C"]))
+                                     else math.nan, herr, points(self.obj, st.q)["C"],
+                                     self._contact(st)))
         if phase == "WALK":
             self.walk_steps += 1
         self._tilt(t, st, ev.side, u)
@@ -567,35 +578,32 @@ class Gait:
         return c
 
     def _travel_heading(self) -> float:
-        """Heading of travel: the lean heading (fast, smooth) plus a slowly learnt bias, the
-        mean difference between the direction in which the object's position (C' averaged over
-        two steps) actually moved over the last eight steps and the lean heading. Steering
-        lessens one side's tilts, which also shifts C sideways, so the lean direction alone
-        would mislead the guidance; the displacement alone reacts to every steer at once and
-        makes the loop chatter."""
-        return wrap(self._lean_travel_heading() + self._bias)
+        """Heading of travel: the lean heading (fast, smooth) plus a slowly learnt bias
+        (TravelTrack). Holding a heading, the point that travels is the contact point G: the
+        object walks where G walks. Going to a waypoint or along a circle, the guidance steers
+        C' (averaged over two ends of step), so its travel is C''s; at a large nutation C' is
+        L sin(theta) from G (1.2 m for large-steel at 55 deg) and every turn of the object about
+        G swings it sideways by that much times the turn, more than the walk moves G, so a
+        heading held on C' walks off."""
+        g = self.heading_ctl.guidance
+        track = self._track_c if g is not None and g.mode != "heading" else self._track_g
+        return track.heading(self._heading)
 
-    def _update_bias(self) -> None:
-        gp = self._gpos
-        if len(gp) >= 9 and math.isfinite(self._heading):
-            d = gp[-1] - gp[-9]
-            if math.hypot(d[0], d[1]) > 5e-3:
-                meas = wrap(math.atan2(d[1], d[0]) - self._lean_travel_heading())
-                self._bias = wrap(self._bias + self.cfg.heading_bias_rate
-                                  * wrap(meas - self._bias))
+    def _contact(self, st: ObjectState) -> np.ndarray:
+        """The contact point G of a state (from the configuration when the source left it out)."""
+        g = np.asarray(st.G, float)
+        if not np.any(g):
+            g = points(self.obj, np.asarray(st.q, float))["G"]
+        return g.copy()
 
-    def _lean_travel_heading(self) -> float:
-        """The lean heading, turned by 180 deg for an object that walks backward (some presets
-        do, depending on the tilt direction that pumps)."""
-        walk = [s for s in self.steps if s.phase in ("WALK", "SWING_UP")][-12:]
-        if len(walk) >= 6 and math.isfinite(self._heading):
-            d = walk[-1].c[:2] - walk[0].c[:2]
-            h = np.array([math.cos(self._heading), math.sin(self._heading)])
-            if float(d @ h) < 0:
-                self._backward = True
-            elif float(d @ h) > 0:
-                self._backward = False
-        return wrap(self._heading + (math.pi if self._backward else 0.0))
+    def _record_travel(self, st: ObjectState) -> None:
+        """At an end of step: the midpoint of G's chord from the last end and C' (averaged over
+        two ends) with this step's lean heading, into the travel tracks."""
+        g = self._contact(st)[:2]
+        if self._g_end is not None and math.isfinite(self._heading):
+            self._track_g.add(0.5 * (g + self._g_end), self._heading)
+            self._track_c.add(self._gpos[-1], self._heading)
+        self._g_end = g
 
     def _heading_error(self) -> float:
         """Commanded heading minus the heading of travel (heading mode: the commanded heading;
@@ -635,6 +643,17 @@ class Gait:
         # on the side with the larger |cos a|
         a = max((a_g - w, a_g + w), key=lambda x: abs(math.cos(x)))
         return math.cos(a), math.sin(a)
+
+    def _steer_sign(self) -> int:
+        """Which side's tilts to lessen for a positive heading error. A tilt turns the object
+        about G by its y_g part over L sin(theta) (at a large nutation that is nearly all a
+        tilt does to the object's pose, Sec. V-A2), counter-clockwise for a move along +y_g;
+        the WALK tilt at an extreme of side s moves C by -s dy along y_g, so lessening side s
+        turns the object by s dy: counter-clockwise (a positive heading error) for s = sign(dy).
+        Large-steel at 55 deg pumps with dy < 0 (against the paper's small-nutation tilts), and
+        steering with the small-nutation sign turned it the wrong way."""
+        dy = self.walk_direction[0]
+        return self.cfg.steer_sign * (1 if dy >= 0 else -1)
 
     def _half_period(self) -> float:
         """The measured duration of a step (median over the last six), inf before two."""
@@ -726,6 +745,7 @@ class Gait:
                 self.energy.set_setpoint(reached)
                 _, gy, gx = min(self._grad_table, key=lambda r: abs(r[0] - a))
                 self.walk_direction = self._walk_direction(gy, gx)
+                self.heading_ctl.sign = self._steer_sign()
                 self._enter_walk(st)
             elif self.steps and self.steps[-1].energy >= (1 - self.cfg.swingup_tolerance) * \
                     self.e_desired:
@@ -784,6 +804,49 @@ class Gait:
             # hold the heading the object walks off in, once eight WALK steps show it (the
             # WALK tilts may send it another way than the swing-up did)
             self._hold_after = self.walk_steps + 8
+
+
+class TravelTrack:
+    """The direction in which one point of the object travels, as the lean heading (the
+    heading of x_g at the middles of the steps: fast and smooth) plus a bias learnt at `rate`
+    per step: the mean difference between the direction the point moved over the last
+    TRAVEL_WINDOW steps and the mean lean heading over the same steps. Steering lessens one
+    side's tilts, which also changes the zigzag, so the lean direction alone would mislead the
+    guidance; the displacement alone reacts to every steer at once and makes the loop chatter.
+    `backward`: the point moves against the lean (some presets do, depending on the tilt
+    direction that pumps); then the heading is the lean turned by 180 deg (plus the bias)."""
+
+    def __init__(self, rate: float, window: int = TRAVEL_WINDOW) -> None:
+        self.rate = rate
+        self.window = window
+        self.bias = 0.0
+        self.backward = False
+        self._pos: list[np.ndarray] = []
+        self._lean: list[float] = []
+
+    def add(self, pos: np.ndarray, lean: float) -> None:
+        """One end of step: where the point is and the lean heading (rad); learns the bias
+        once a window of steps is in and the point moved more than 5 mm over it."""
+        self._pos = (self._pos + [np.asarray(pos, float)[:2].copy()])[-(self.window + 1):]
+        self._lean = (self._lean + [float(lean)])[-(self.window + 1):]
+        d = self.displacement()
+        if d is None or math.hypot(d[0], d[1]) <= 5e-3:
+            return
+        hs = self._lean[-self.window:]
+        lean_w = math.atan2(sum(math.sin(h) for h in hs), sum(math.cos(h) for h in hs))
+        self.backward = float(d[0] * math.cos(lean_w) + d[1] * math.sin(lean_w)) < 0
+        meas = wrap(math.atan2(d[1], d[0]) - lean_w - (math.pi if self.backward else 0.0))
+        self.bias = wrap(self.bias + self.rate * wrap(meas - self.bias))
+
+    def displacement(self) -> np.ndarray | None:
+        """The point's displacement over the last window of steps (None before a window)."""
+        if len(self._pos) <= self.window:
+            return None
+        return self._pos[-1] - self._pos[-1 - self.window]
+
+    def heading(self, lean: float) -> float:
+        """The heading of travel (rad) for the lean heading now."""
+        return wrap(lean + (math.pi if self.backward else 0.0) + self.bias)
 
 
 def heading_error(desired: float, heading: float) -> float:

@@ -380,11 +380,13 @@ class ClosedLoopSim:
             else None
         st = stride(res.t, res.g, [s.t for s in walk], cmd)
         fwd = st.net_forward_m
-        # heading error: the commanded heading minus the direction in which C' (averaged over
-        # two steps) moved over windows of 10 steps, once the heading has first been acquired
-        # (a window within 1 deg, or after 50 steps: the swing-up leaves the object turned)
+        # heading error: the commanded heading minus the direction in which the contact point
+        # G walked (the midpoints of its chords between successive ends of step) over windows
+        # of 10 steps, once the heading has first been acquired (the swing-up leaves the object
+        # turned). G, not C': at a large nutation every turn of the object about G swings C'
+        # sideways by L sin(theta) times the turn, more than the walk moves G
         if len(walk) > 12:
-            cs = np.array([self._true_c(res, s.t) for s in walk])
+            cs = np.array([self._true_point(res.g, res, s.t) for s in walk])
             gp = 0.5 * (cs[1:] + cs[:-1])
             errs = []
             for i in range(len(gp) - 10):
@@ -450,8 +452,13 @@ class ClosedLoopSim:
     def _true_c(res: SimResult, t: float) -> np.ndarray:
         """True C' (horizontal C) at time t from the recorded run (the metrics use the truth,
         not the planner's possibly noisy view)."""
+        return ClosedLoopSim._true_point(res.c, res, t)
+
+    @staticmethod
+    def _true_point(pts: np.ndarray, res: SimResult, t: float) -> np.ndarray:
+        """The horizontal position of a recorded point track (res.c, res.g) at time t."""
         k = int(np.clip(np.searchsorted(res.t, t), 0, len(res.t) - 1))
-        return res.c[k, :2]
+        return pts[k, :2]
 
     def _desired_heading_at(self, step) -> float:
         g = self.gait.heading_ctl.guidance

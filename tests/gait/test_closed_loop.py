@@ -111,3 +111,17 @@ def test_walks_with_imu_noise_and_50_ms_latency():
     assert not out["fell"] and out["phases"] == FULL, out["reasons"]
     assert out["amplitude_deg_std"] <= 2.0
     assert out["forward_per_step_m"] > 0.003
+
+
+def test_large_nutation_holds_the_heading_it_walks_off_in():
+    """The dual-quad V (Sec. VII-E): large-steel at 55 deg pumps with tilts whose y_g part
+    points the other way than at small nutation, and C' swings L sin(theta) about G with every
+    turn. The heading held after the walk-off is the contact point's, and the steering turns
+    the object toward it: it walks forward along the held heading, not back or sideways."""
+    s, res, out = _run(nutation=55.0, steps=40,
+                       gait={"amplitude": 34.0, "upright": 50.0, "c_accel_max": 6.0})
+    assert not out["fell"] and out["steps"] == 40
+    g = s.gait.heading_ctl.guidance
+    assert g is not None and g.mode == "heading"
+    assert out["net_forward_m"] > 0.002 * 40
+    assert out["heading_error_deg_max"] <= 5.0

@@ -61,7 +61,8 @@ def test_report_and_simulate_measure_the_same_run_alike(run, tmp_path) -> None:
             D=[0.0, 0.0, 0.3], C=res.c[i].tolist())), ns + i)
     for j, st in enumerate(sim.gait.steps):
         data = dataclasses.asdict(st)
-        data["c"] = [float(v) for v in data["c"]]
+        for k in ("c", "g"):
+            data[k] = [float(v) for v in data[k]]
         log.write_bus("rw/1/gait/event", m.encode(m.GaitEventMsg(
             t_meas=st.t, kind="step", step=st.step, phase=st.phase, data=data)),
             ns + len(res.t) + j)
