@@ -48,6 +48,8 @@ from planner.wrench import contact_force_at_g, friction_usage, lateral_limits, t
 PHASES = ("IDLE", "TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE", "ABORT")
 # steps over which the contact point's walk gives the direction of travel
 TRAVEL_WINDOW = 8
+# standard errors by which a point's fitted walk must stand out to count as its travel
+SIGNIFICANCE = 3.0
 
 
 @dataclass
@@ -113,6 +115,10 @@ class GaitConfig:
     # (its height follows the planned horizontal motion, as for a robot holding C rigidly);
     # "measured" the height last measured, with zero vertical rate (C's height left free)
     c_height: str = "measured"
+    # the heading WALK holds (deg from world x, counter-clockwise), as a `heading` command before
+    # the start; None: the heading the object walks off in. Arms on fixed bases reach along one
+    # line only: their deployment names its direction
+    heading: float | None = None
     check_contact: bool = True        # judge slip/lift-off from the contact force at G
     contact_every: int = 2            # ... at every n-th state update
 
@@ -136,6 +142,8 @@ class GaitConfig:
             raise ValueError(f"c_height must be 'contact' or 'measured', got {self.c_height!r}")
         if self.tilt_mode not in ("model", "y_g"):
             raise ValueError(f"tilt_mode must be 'model' or 'y_g', got {self.tilt_mode!r}")
+        if self.heading is not None and not math.isfinite(self.heading):
+            raise ValueError(f"heading must be finite (deg) or left out, got {self.heading}")
         if not 0.0 <= self.loss_guess < 1.0:
             raise ValueError(f"loss_guess must be in [0, 1), got {self.loss_guess}")
         if not (self.c_accel_max >= 0 and math.isfinite(self.c_accel_max)):
@@ -245,6 +253,8 @@ class Gait:
         self._tip_done_at = math.inf
         self._phase_since = 0.0
         self._target_steps: int | None = None
+        if config.heading is not None:
+            self.command("heading", 0.0, deg=float(config.heading))
 
     # ---------------------------------------------------------------- interface
     @property
@@ -536,10 +546,14 @@ class Gait:
             d = self._track_g.displacement()
             if (phase == "WALK" and self.heading_ctl.guidance is None
                     and self._hold_after is not None and self.walk_steps >= self._hold_after
-                    and d is not None):
-                # hold the direction in which the contact point walked over the window
+                    and math.isfinite(self._heading)):
+                # hold the direction in which the contact point walked over the window, or,
+                # when its walk is lost in the noise of G (a stride of a few mm against an
+                # estimate good to a cm), the heading of travel the lean gives
                 pos = self._gpos[-1]
-                self.heading_ctl.set(Guidance("heading", heading=math.atan2(d[1], d[0]),
+                held = (math.atan2(d[1], d[0]) if d is not None
+                        else self._track_g.heading(self._heading))
+                self.heading_ctl.set(Guidance("heading", heading=held,
                                               origin=(float(pos[0]), float(pos[1]))))
                 self._hold_after = None
             if phase == "WALK":
@@ -826,23 +840,44 @@ class TravelTrack:
 
     def add(self, pos: np.ndarray, lean: float) -> None:
         """One end of step: where the point is and the lean heading (rad); learns the bias
-        once a window of steps is in and the point moved more than 5 mm over it."""
+        once a window of steps is in and the point's walk over it stands out of its scatter."""
         self._pos = (self._pos + [np.asarray(pos, float)[:2].copy()])[-(self.window + 1):]
         self._lean = (self._lean + [float(lean)])[-(self.window + 1):]
         d = self.displacement()
-        if d is None or math.hypot(d[0], d[1]) <= 5e-3:
+        if d is None:
             return
         hs = self._lean[-self.window:]
         lean_w = math.atan2(sum(math.sin(h) for h in hs), sum(math.cos(h) for h in hs))
-        self.backward = float(d[0] * math.cos(lean_w) + d[1] * math.sin(lean_w)) < 0
+        # backward only when the walk is clearly against the lean, forward again only when it
+        # is clearly with it: a sideways reading flips nothing
+        along = float(d[0] * math.cos(lean_w) + d[1] * math.sin(lean_w)) / math.hypot(*d)
+        if along < -0.5:
+            self.backward = True
+        elif along > 0.5:
+            self.backward = False
         meas = wrap(math.atan2(d[1], d[0]) - lean_w - (math.pi if self.backward else 0.0))
         self.bias = wrap(self.bias + self.rate * wrap(meas - self.bias))
 
     def displacement(self) -> np.ndarray | None:
-        """The point's displacement over the last window of steps (None before a window)."""
+        """The point's displacement over the last window of steps: the slope of a straight-line
+        fit through its positions times the window. None before a window, when it is under
+        5 mm, or when it does not stand out of the fit's scatter (slope under SIGNIFICANCE
+        standard errors): the walk of G is a few mm a step, and the positions it is measured
+        from wobble by as much with the amplitude and the estimate's noise."""
         if len(self._pos) <= self.window:
             return None
-        return self._pos[-1] - self._pos[-1 - self.window]
+        p = np.array(self._pos)
+        k = np.arange(len(p), dtype=float)
+        k -= k.mean()
+        sxx = float(k @ k)
+        v = (k @ (p - p.mean(axis=0))) / sxx
+        res = p - p.mean(axis=0) - np.outer(k, v)
+        sigma = math.sqrt(float(np.sum(res * res)) / max(len(p) - 2, 1) / 2.0)
+        d = v * self.window
+        speed = math.hypot(v[0], v[1])
+        if math.hypot(d[0], d[1]) <= 5e-3 or speed <= SIGNIFICANCE * sigma / math.sqrt(sxx):
+            return None
+        return d
 
     def heading(self, lean: float) -> float:
         """The heading of travel (rad) for the lean heading now."""
