@@ -30,10 +30,11 @@ $(TOOLS): | $(STAMP)
 	fi
 	@touch $@
 
-# the flagship: dual-quad-cable, two PX4 quadrotors flown through MAVSDK against the PX4
-# emulator (take off, pre-tension, tip, swing up, walk 90 s, stop, raise, slacken, land;
-# ~150 s wall). The arm settings: `rockwalk sitl` (UR10 through ur_rtde) or
-# `rockwalk sitl --robot-type sim` (the emulator-free robot)
+# the flagship: the dual-quad-cable field deployment (docker/config/field-dual-quad-cable.toml)
+# in SITL, two PX4 quadrotors flown through MAVSDK against the PX4 emulator (take off,
+# pre-tension, tip, swing up, walk 90 s, stop, raise, slacken, land). The other settings:
+# `rockwalk sitl --setting S` (their UR10 arms through ur_rtde, or a PX4 quadrotor), or
+# `--robot-type sim` (the emulator-free robot)
 sitl: $(STAMP)
 	$(BIN)/rockwalk sitl --setting dual-quad-cable --duration 90 --out runs/sitl
 
