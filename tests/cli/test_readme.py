@@ -72,3 +72,29 @@ def test_every_readme_command_parses(line):
     if line == "(none)":
         pytest.skip("the README's code blocks show no rockwalk command")
     assert parses(line) is None, f"README: `{line}` does not parse: {parses(line)}"
+
+
+DOCS = [README, *sorted((README.parent / "docs").rglob("*.md"))]
+LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
+
+
+def relative_links(text: str) -> list[str]:
+    """The Markdown link targets of a text that point into the repository (no scheme, no
+    same-page anchor), without their #fragment."""
+    return [t.split("#")[0] for t in LINK.findall(text)
+            if not re.match(r"[a-z][a-z0-9+.-]*:", t) and not t.startswith("#")]
+
+
+def test_the_link_extractor_keeps_only_relative_links():
+    text = ("[a](docs/x.md) [b](https://example.org) [c](#top) [d](docs/y.md#part) "
+            "[e](mailto:a@b)")
+    assert relative_links(text) == ["docs/x.md", "docs/y.md"]
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: str(p.relative_to(README.parent)))
+def test_every_relative_link_resolves_to_a_file_in_the_repository(doc: Path):
+    root = README.parent.resolve()
+    for target in relative_links(doc.read_text()):
+        path = (doc.parent / target).resolve()
+        assert path.exists(), f"{doc.name}: link {target} points at nothing"
+        assert path.is_relative_to(root), f"{doc.name}: link {target} leaves the repository"
