@@ -15,6 +15,7 @@ import numpy as np
 
 SLIP_TOLERANCE = 0.02          # |slip_ratio - 1| beyond this: the world slid
 RESIDUAL_TOLERANCE_M = 0.005   # a constraint residual beyond this: its input jumped
+LEANING_DEG = 8.0              # the estimator is judged while the true nutation is this or more
 
 
 def world_invariants(truth: list[dict]) -> dict[str, Any] | None:
@@ -43,9 +44,11 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def estimator_accuracy(truth: list[dict], states: list[dict]) -> dict[str, Any] | None:
-    """The estimator's valid states against the world's truth at the same times: rms error of
-    the spin, nutation and precession (deg) and of the contact point G (m, horizontal); None
-    without truth or states."""
+    """The estimator's valid states against the world's truth at the same times, while the
+    object leans on its rim (true nutation >= LEANING_DEG): rms error of the spin, nutation and
+    precession (deg) and of the contact point G (m, horizontal); None without truth or states.
+    Near upright the spin and the precession are one angle and G is anywhere on the base's
+    edge, so no estimator can be judged on them there."""
     tr = sorted((r for r in truth if "q" in r), key=lambda r: r["t_meas"])
     st = [r for r in states if r.get("valid", True) and "q" in r]
     if len(tr) < 2 or not st:
@@ -63,12 +66,17 @@ def estimator_accuracy(truth: list[dict], states: list[dict]) -> dict[str, Any] 
     qi = np.column_stack([np.interp(ts, tt, np.unwrap(qt[:, k]) if k == 2 else qt[:, k])
                           for k in range(5)])
     gi = np.column_stack([np.interp(ts, tt, gt[:, k]) for k in range(2)])
+    leaning = qi[:, 3] >= math.radians(LEANING_DEG)
+    if not leaning.any():
+        return None
+    qs, qi, gs, gi = qs[leaning], qi[leaning], gs[leaning], gi[leaning]
     e = qs - qi
     e[:, 2] = _wrap(e[:, 2])
+    e[:, 4] = _wrap(e[:, 4])
 
     def rms_deg(k: int) -> float:
         return float(np.degrees(np.sqrt(np.mean(e[:, k] ** 2))))
 
-    return {"samples": int(len(ts)), "rms_phi_deg": rms_deg(4), "rms_theta_deg": rms_deg(3),
+    return {"samples": int(len(qs)), "rms_phi_deg": rms_deg(4), "rms_theta_deg": rms_deg(3),
             "rms_psi_deg": rms_deg(2),
             "rms_G_m": float(np.sqrt(np.mean(np.sum((gs[:, :2] - gi) ** 2, axis=1))))}

@@ -835,6 +835,8 @@ class TravelTrack:
         self.window = window
         self.bias = 0.0
         self.backward = False
+        self._decided = False
+        self._contrary = 0
         self._pos: list[np.ndarray] = []
         self._lean: list[float] = []
 
@@ -848,13 +850,20 @@ class TravelTrack:
             return
         hs = self._lean[-self.window:]
         lean_w = math.atan2(sum(math.sin(h) for h in hs), sum(math.cos(h) for h in hs))
-        # backward only when the walk is clearly against the lean, forward again only when it
-        # is clearly with it: a sideways reading flips nothing
+        # the first clear reading decides backward; after that it flips only when a whole
+        # window of readings in a row is clearly the other way (a fast turn of the object
+        # swings G's track around for a few steps; flipping on it turns the steering about)
         along = float(d[0] * math.cos(lean_w) + d[1] * math.sin(lean_w)) / math.hypot(*d)
-        if along < -0.5:
-            self.backward = True
-        elif along > 0.5:
-            self.backward = False
+        clear = None if abs(along) < 0.5 else along < 0.0
+        if clear is not None:
+            if self._decided and clear != self.backward:
+                self._contrary += 1
+                if self._contrary >= self.window:
+                    self.backward, self._contrary = clear, 0
+            else:
+                self.backward, self._decided, self._contrary = clear, True, 0
+        if clear is None or clear != self.backward:
+            return  # the bias learns from readings along the current direction of travel only
         meas = wrap(math.atan2(d[1], d[0]) - lean_w - (math.pi if self.backward else 0.0))
         self.bias = wrap(self.bias + self.rate * wrap(meas - self.bias))
 

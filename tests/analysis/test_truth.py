@@ -48,3 +48,24 @@ def test_the_estimators_error_is_measured_against_the_truth_at_its_own_times():
     assert acc["rms_psi_deg"] == pytest.approx(math.degrees(0.1 * 0.003), rel=0.05)  # 3 ms late
     assert acc["rms_G_m"] == pytest.approx(0.002, abs=3e-4)
     assert estimator_accuracy([], st) is None
+
+
+def test_the_estimator_is_judged_while_the_object_leans_only():
+    """Near upright the spin and the precession are one angle and G is anywhere on the base's
+    edge: an estimate that splits the angle otherwise there is not an error."""
+    tr = _truth()
+    for r in tr[100:]:
+        r["q"][3] = math.radians(2.0)              # stood up
+    st = []
+    for r in tr[5:-5:2]:
+        q = list(r["q"])
+        if r["q"][3] < 0.1:
+            q[2] += 1.0
+            q[4] -= 1.0                            # the same psi + phi, split another way
+        st.append({"t_meas": r["t_meas"], "q": q, "G": list(r["G"]), "valid": True})
+    acc = estimator_accuracy(tr, st)
+    assert acc["samples"] == len([r for r in tr[5:100:2]])
+    assert acc["rms_phi_deg"] < 1e-6 and acc["rms_psi_deg"] < 1e-6
+    for r in tr:
+        r["q"][3] = math.radians(2.0)
+    assert estimator_accuracy(tr, st) is None     # never leaning: nothing to judge

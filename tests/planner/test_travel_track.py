@@ -67,3 +67,25 @@ def test_a_configured_heading_is_held_from_the_start() -> None:
     assert math.degrees(g.heading) == pytest.approx(90.0)
     with pytest.raises(ValueError, match="heading"):
         GaitConfig(heading=math.nan).validate()
+
+
+def test_a_short_swing_of_the_track_does_not_turn_the_direction_about() -> None:
+    lean = math.radians(90.0)
+    tr = TravelTrack(0.1)
+    pos = np.zeros(2)
+    fwd, back = np.array([0.0, 5e-3]), np.array([0.0, -5e-3])
+    wobble = np.array([[1e-4, 0.0], [-1e-4, 0.0]])
+    for k in range(20):                      # walking with the lean
+        pos = pos + fwd
+        tr.add(pos + wobble[k % 2], lean)
+    assert not tr.backward
+    bias = tr.bias
+    for k in range(5):                       # a fast turn swings the track back for a while
+        pos = pos + back
+        tr.add(pos + wobble[k % 2], lean)
+    assert not tr.backward
+    assert abs(tr.bias - bias) < math.radians(1.0)  # and teaches the bias nothing
+    for k in range(3 * TRAVEL_WINDOW):       # it keeps going back: the direction turns
+        pos = pos + back
+        tr.add(pos + wobble[k % 2], lean)
+    assert tr.backward
