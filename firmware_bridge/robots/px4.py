@@ -14,7 +14,9 @@ Safety: every setpoint passes `Limits.check` (finite, in the fence, under the sp
 its deadline before it is stored, so nothing else can reach the vehicle. MAVSDK re-sends the
 last setpoint at 20 Hz on its own, which hides a dead producer from PX4's failsafe; so this
 backend has its own watchdog: no fresh setpoint for `hold_after_s` (0.3 s) -> hold where it is,
-for `land_after_s` (3 s) -> land.
+for `land_after_s` (3 s) -> land. Before the planner's first setpoint the vehicle holds at its
+start for up to `await_planner_s` (30 s) instead: a planner still loading its kernels on a busy
+machine is not a dead one.
 """
 
 from __future__ import annotations
@@ -75,13 +77,14 @@ class Px4Robot(Robot):
     Config keys: connection (required, e.g. "udpin://0.0.0.0:14540"), attachment_offset,
     fence_min, fence_max, max_speed, takeoff_altitude_m, approach_speed, setpoint_rate_hz,
     vision_rate_hz, mocap_max_age_s, telemetry_rate_hz, hold_after_s, land_after_s,
-    hold_brake_s, yaw_deg, px4_params, connect_timeout_s, health_timeout_s. Feed the mocap with
-    push_mocap() (indoors the position estimate, and so arming, depends on it)."""
+    await_planner_s, hold_brake_s, yaw_deg, px4_params, connect_timeout_s, health_timeout_s.
+    Feed the mocap with push_mocap() (indoors the position estimate, and so arming, depends
+    on it)."""
 
     config_keys = frozenset({
         "connection", "attachment_offset", "takeoff_altitude_m", "approach_speed",
         "setpoint_rate_hz", "vision_rate_hz", "vision", "mocap_max_age_s", "telemetry_rate_hz",
-        "hold_after_s", "land_after_s", "hold_brake_s", "yaw_deg", "px4_params",
+        "hold_after_s", "land_after_s", "await_planner_s", "hold_brake_s", "yaw_deg", "px4_params",
         "health_timeout_s"})
     flies = True
     wants_mocap = True
@@ -113,6 +116,11 @@ class Px4Robot(Robot):
         self.hold_brake_s = float(c.get("hold_brake_s", 0.3))
         if not 0 < self.hold_after_s < self.land_after_s:
             raise RobotError("need 0 < hold_after_s < land_after_s")
+        self.await_planner_s = float(c.get("await_planner_s", 30.0))
+        if not self.land_after_s <= self.await_planner_s <= 600.0:
+            raise RobotError("need land_after_s <= await_planner_s <= 600 s, got "
+                             f"{self.await_planner_s}")
+        self._awaiting_planner = False
         self.takeoff_altitude_m = float(c.get("takeoff_altitude_m", 1.5))
         self.approach_speed = float(c.get("approach_speed", 0.5))
         self.connect_timeout_s = float(c.get("connect_timeout_s", 10.0))
@@ -429,6 +437,7 @@ class Px4Robot(Robot):
         await self.start_offboard()
         await self.goto(np.asarray(start.position, float) - self.offset)
         self._planner_t = time.monotonic()  # the planner gets a fresh grace period
+        self._awaiting_planner = True
         self._internal = False
 
     async def send(self, sp: Setpoint) -> None:
@@ -450,6 +459,7 @@ class Px4Robot(Robot):
                              "prepare() again")
         self._planner_sp = sp
         self._planner_t = now
+        self._awaiting_planner = False
         if not self._internal:
             self._vehicle_sp = (np.asarray(sp.position, float) - self.offset,
                                 np.asarray(sp.velocity, float).copy(),
@@ -494,7 +504,8 @@ class Px4Robot(Robot):
                 continue
             age = time.monotonic() - self._planner_t
             if self.watchdog in (TRACK, HOLD) and not self._internal and self._offboard:
-                if age > self.land_after_s:
+                if age > (self.await_planner_s if self._awaiting_planner
+                          else self.land_after_s):
                     self.counters["watchdog_lands"] += 1
                     self._statustexts.append(f"watchdog: no setpoint for {age:.1f} s, landing")
                     await self._land_now()

@@ -61,6 +61,8 @@ def test_registered_and_config_errors() -> None:
     with pytest.raises(RobotError, match="attachment_offset"):
         create_robot("px4", "q", {"connection": "udpin://127.0.0.1:1",
                                   "attachment_offset": [0, 0]})
+    with pytest.raises(RobotError, match="await_planner_s"):
+        create_robot("px4", "q", {"connection": "udpin://127.0.0.1:1", "await_planner_s": 1.0})
 
 
 def test_no_vehicle_is_a_clear_error(arun) -> None:
@@ -361,3 +363,59 @@ def test_px4_landing_on_its_own_makes_the_state_not_ok(make_emulator, mocap, aru
             await robot.close()
 
     arun(main(), 100)
+
+
+def test_a_prepared_vehicle_holds_at_its_start_until_the_planner_streams(
+        make_emulator, mocap, arun) -> None:
+    """A planner still loading on a busy machine is not a dead one: before its first setpoint
+    the vehicle holds at the start for await_planner_s, not land_after_s; once the planner has
+    streamed, land_after_s applies."""
+    emu = indoor(make_emulator)
+    robot = robot_for(emu, hold_after_s=0.2, land_after_s=1.0, await_planner_s=4.0)
+
+    async def main() -> None:
+        feed = asyncio.create_task(mocap(emu, robot.push_mocap))
+        try:
+            await robot.connect()
+            c0 = np.array([0.3, 0.0, 1.2])
+            await robot.prepare(Setpoint(position=c0))
+            t0 = time.monotonic()
+            await asyncio.sleep(2.5)          # well past land_after_s, no planner yet
+            snap = emu.snapshot()
+            assert robot.watchdog != "land" and snap["mode"] == "OFFBOARD"
+            assert np.linalg.norm(snap["position"] - c0) < 0.15
+            await robot.send(Setpoint(position=c0))   # the planner comes up and streams
+            t_last = time.monotonic()
+            while robot.watchdog != "land":
+                await asyncio.sleep(0.01)
+                assert time.monotonic() - t0 < 10.0
+            # then a silence is a dead planner: land_after_s after its last setpoint
+            assert 0.9 < time.monotonic() - t_last < 1.6
+            assert robot.counters["watchdog_lands"] == 1
+        finally:
+            feed.cancel()
+            await robot.close()
+
+    arun(main(), 60)
+
+
+def test_a_planner_that_never_comes_lands_the_vehicle_after_await_planner_s(
+        make_emulator, mocap, arun) -> None:
+    emu = indoor(make_emulator)
+    robot = robot_for(emu, hold_after_s=0.2, land_after_s=1.0, await_planner_s=3.0)
+
+    async def main() -> None:
+        feed = asyncio.create_task(mocap(emu, robot.push_mocap))
+        try:
+            await robot.connect()
+            await robot.prepare(Setpoint(position=np.array([0.3, 0.0, 1.2])))
+            t0 = time.monotonic()
+            while robot.watchdog != "land":
+                await asyncio.sleep(0.01)
+                assert time.monotonic() - t0 < 8.0
+            assert 2.9 < time.monotonic() - t0 < 3.6
+        finally:
+            feed.cancel()
+            await robot.close()
+
+    arun(main(), 60)
