@@ -423,6 +423,22 @@ def c_from_robots(team: Team, positions: list[np.ndarray], c_hint: np.ndarray | 
     return cables.locate_c(P, L, np.asarray(c_hint, float))
 
 
+TAUT_TOL_M = 0.08  # a cable robot within this of its length from C holds a taut cable
+
+
+def taut_about(team: Team, positions: list[np.ndarray], c: np.ndarray,
+               tol: float = TAUT_TOL_M) -> list[bool]:
+    """Which of the team's cables hold C at `c`: its robot is within `tol` of the cable's length
+    from C. Closer, the cable is slack (the formation before pre-tension flies 0.15 m inside);
+    farther, the robot has let go (a cable does not stretch). Through any other than a taut
+    cable the robots' positions say nothing of where C is. Caging robots always hold C."""
+    P = np.asarray(positions, float).reshape(-1, 3)
+    if not team.cable:
+        return [True] * len(team.robots)
+    d = np.linalg.norm(P - np.asarray(c, float)[None, :], axis=1)
+    return [bool(abs(di - li) <= tol) for di, li in zip(d, team.lengths, strict=True)]
+
+
 @dataclass
 class RobotMeasurement:
     """What a robot reports that reveals its cable's tension: a quadrotor its thrust's vertical

@@ -9,6 +9,7 @@ no IMU is running: the aerial settings).
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -37,6 +38,7 @@ class EstimatorService(ServiceBase):
         self.t_c = -float("inf")  # the time of the last C pushed
         self.c_est: np.ndarray | None = None  # the last estimated C (the cables' hint)
         self.g_est: np.ndarray | None = None  # and contact point G
+        self.t_object_mocap = -math.inf  # when the object's mocap pose last came in
         self.t_last_in = time.monotonic()
         self.t_imu = -float("inf")  # arrival of the last IMU sample
 
@@ -93,6 +95,8 @@ class EstimatorService(ServiceBase):
             self.est.push_mocap(MocapPose(t=msg.t_meas, body=msg.body,
                                           position=np.array(msg.position),
                                           quat=np.array(msg.quat)))
+            if msg.body == self.est.cfg.mocap_body:
+                self.t_object_mocap = self.t_last_in
             # without an IMU (the aerial settings: mocap only) the object's pose paces it
             if msg.body == self.est.cfg.mocap_body and self.t_last_in - self.t_imu > 0.1:
                 self._publish(msg.t_meas, key.removeprefix("rw/1/"), msg.t_pub)
@@ -111,11 +115,21 @@ class EstimatorService(ServiceBase):
                 self.t_c = t_c
                 # cables as taut rods (what the gait relies on), C where they meet the sphere
                 # about the estimated contact point through the estimated C
+                from planner.allocation import taut_about
                 from planner.cables import CableError
 
+                pos = [self.robot_pos[i] for i in ids]
+                if (self.c_est is not None and self.t_last_in - self.t_object_mocap < 0.5
+                        and not all(taut_about(self.team, pos, self.c_est))):
+                    # the slack formation before pre-tension, a cable paid out or let go: taut
+                    # rods would put C up to the slack away from the vehicles. Judged while the
+                    # object's mocap holds the estimate: without it (the IMU settings) C from
+                    # the robots is the estimate's only position and must not be cut off by it
+                    self.count("c_not_taut")
+                    return
                 try:
-                    c, _ = c_from_robots(self.team, [self.robot_pos[i] for i in ids],
-                                         c_hint=self.c_est, taut=True, contact=self.g_est)
+                    c, _ = c_from_robots(self.team, pos, c_hint=self.c_est, taut=True,
+                                         contact=self.g_est)
                 except CableError as e:  # robots farther apart than their cables: no C
                     self.count("c_unlocated")
                     if self.extra_counters["c_unlocated"] in (1, 100, 10000):
