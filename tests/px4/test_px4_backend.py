@@ -5,6 +5,7 @@ staleness watchdog (hold, then land), two vehicles from one process, thrust unde
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 from typing import Any
@@ -365,6 +366,18 @@ def test_px4_landing_on_its_own_makes_the_state_not_ok(make_emulator, mocap, aru
     arun(main(), 100)
 
 
+@contextlib.asynccontextmanager
+async def connected(emu: Px4Emulator, robot: Any, mocap: Any):
+    """The robot connected to its emulator with the mocap fed, closed after."""
+    feed = asyncio.create_task(mocap(emu, robot.push_mocap))
+    try:
+        await robot.connect()
+        yield
+    finally:
+        feed.cancel()
+        await robot.close()
+
+
 def test_a_prepared_vehicle_holds_at_its_start_until_the_planner_streams(
         make_emulator, mocap, arun) -> None:
     """A planner still loading on a busy machine is not a dead one: before its first setpoint
@@ -374,9 +387,7 @@ def test_a_prepared_vehicle_holds_at_its_start_until_the_planner_streams(
     robot = robot_for(emu, hold_after_s=0.2, land_after_s=1.0, await_planner_s=4.0)
 
     async def main() -> None:
-        feed = asyncio.create_task(mocap(emu, robot.push_mocap))
-        try:
-            await robot.connect()
+        async with connected(emu, robot, mocap):
             c0 = np.array([0.3, 0.0, 1.2])
             await robot.prepare(Setpoint(position=c0))
             t0 = time.monotonic()
@@ -392,9 +403,6 @@ def test_a_prepared_vehicle_holds_at_its_start_until_the_planner_streams(
             # then a silence is a dead planner: land_after_s after its last setpoint
             assert 0.9 < time.monotonic() - t_last < 1.6
             assert robot.counters["watchdog_lands"] == 1
-        finally:
-            feed.cancel()
-            await robot.close()
 
     arun(main(), 60)
 
@@ -405,17 +413,12 @@ def test_a_planner_that_never_comes_lands_the_vehicle_after_await_planner_s(
     robot = robot_for(emu, hold_after_s=0.2, land_after_s=1.0, await_planner_s=3.0)
 
     async def main() -> None:
-        feed = asyncio.create_task(mocap(emu, robot.push_mocap))
-        try:
-            await robot.connect()
+        async with connected(emu, robot, mocap):
             await robot.prepare(Setpoint(position=np.array([0.3, 0.0, 1.2])))
             t0 = time.monotonic()
             while robot.watchdog != "land":
                 await asyncio.sleep(0.01)
                 assert time.monotonic() - t0 < 8.0
             assert 2.9 < time.monotonic() - t0 < 3.6
-        finally:
-            feed.cancel()
-            await robot.close()
 
     arun(main(), 60)
