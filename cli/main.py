@@ -63,12 +63,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rc = args.func(args)
     except CliError as e:
-        print(f"rockwalk {name}: error: {e}", file=sys.stderr)
+        print(f"rockwalk {name}: error: {str(e) or type(e).__name__}", file=sys.stderr)
         return 2
     except OSError as e:  # a file or device the user named: missing, a directory, no rights
         what = f"{e.filename2} -> {e.filename}: " if getattr(e, "filename2", None) else \
             f"{e.filename}: " if getattr(e, "filename", None) else ""
-        print(f"rockwalk {name}: error: {what}{e.strerror or e}", file=sys.stderr)
+        print(f"rockwalk {name}: error: {what}{e.strerror or str(e) or type(e).__name__}",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"rockwalk {name}: interrupted", file=sys.stderr)

@@ -65,7 +65,15 @@ class RobotService(ServiceBase):
         self.rejected = 0
 
     def _call(self, coro, timeout: float = 5.0) -> Any:
-        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(timeout)
+        """Run a backend coroutine on the robot's loop; a timeout names the call."""
+        name = getattr(coro, "__qualname__", "call")
+        fut = asyncio.run_coroutine_threadsafe(coro, self.loop)
+        try:
+            return fut.result(timeout)
+        except TimeoutError:
+            fut.cancel()
+            raise TimeoutError(f"{self.robot_id}: {name} did not finish within "
+                               f"{timeout:g} s") from None
 
     def backend_config(self) -> dict[str, Any]:
         cfg = dict(self.p.backend)

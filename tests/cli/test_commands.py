@@ -310,6 +310,22 @@ def test_bad_input_is_one_line_and_exit_2(capfd, bad_argv, argv, msg):
     assert ".rs:" not in err  # nothing from inside zenoh
 
 
+@pytest.mark.parametrize("exc", [TimeoutError(), OSError()], ids=["timeout", "oserror"])
+def test_an_error_without_a_message_is_named(capfd, monkeypatch, exc):
+    """A timeout from a future has no text: the line names the error instead of ending bare."""
+    def boom(args):
+        raise exc
+
+    parser = build_parser()
+    monkeypatch.setattr("cli.main.build_parser", lambda: parser)
+    for a in parser._actions:
+        if a.__class__.__name__ == "_SubParsersAction":
+            a.choices["objects"].set_defaults(func=boom)
+    assert main(["objects"]) == 2
+    err = capfd.readouterr().err
+    assert err == f"rockwalk objects: error: {type(exc).__name__}\n"
+
+
 def test_a_deployment_error_names_the_file(bad_argv):
     r = subprocess.run([*CLI, *bad_argv(["service", "planner", "--config", "{cfg}"])],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
