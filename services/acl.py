@@ -3,8 +3,11 @@
 The safety policy of docs/architecture.md in zenoh 1.x's ACL vocabulary (rules, subjects,
 policies): only the
 planner may publish robot setpoints, only robot services publish robot state, sensors only come
-from the sensor bridges (and the SITL world), the object state only from the estimator. Everyone
-authenticated may subscribe, query and announce liveliness on `rw/**`. Unknown clients are
+from the sensor bridges (and the SITL world), the object state only from the estimator, and
+only the operator commands: a query on the services' commands (`rw/1/ctl/**`, the planner's
+start, stop, abort, heading, waypoint, ...) is let in from the operator identity alone (`rockwalk
+ctl`, the live server: services/viz.py), except `status`, which anyone may ask. Everyone
+authenticated may subscribe, serve queries and announce liveliness on `rw/**`. Unknown clients are
 refused at the transport by user/password authentication (or mutual TLS, whose certificate
 common names are matched the same way).
 
@@ -21,8 +24,13 @@ from typing import Any
 
 VERSION = "1"
 
-READ_MESSAGES = ["declare_subscriber", "query", "reply", "declare_queryable",
+READ_MESSAGES = ["declare_subscriber", "reply", "declare_queryable",
                  "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+# queries: the commands (rw/1/ctl/<service>/<cmd>) come in from the operator only; every
+# session may receive queries (a queryable's egress) and ask for a service's status
+CTL = f"rw/{VERSION}/ctl/**"
+CTL_STATUS = f"rw/{VERSION}/ctl/*/status"
+COMMANDERS = ("operator",)
 
 # role -> key expressions it may put (ingress at the router)
 PUBLISH: dict[str, list[str]] = {
@@ -57,13 +65,21 @@ def access_control(users: Mapping[str, Iterable[str]], *, cert_common_names: boo
                   "messages": ["put", "delete"], "key_exprs": ["rw/**"]})
     rules.append({"id": "publish-common", "permission": "allow", "flows": ["ingress"],
                   "messages": ["put", "delete"], "key_exprs": COMMON_PUBLISH})
+    rules.append({"id": "serve-queries", "permission": "allow", "flows": ["egress"],
+                  "messages": ["query"], "key_exprs": ["rw/**"]})
+    rules.append({"id": "ask-status", "permission": "allow", "flows": ["ingress"],
+                  "messages": ["query"], "key_exprs": [CTL_STATUS]})
+    rules.append({"id": "command", "permission": "allow", "flows": ["ingress"],
+                  "messages": ["query"], "key_exprs": [CTL]})
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     for role, names in users.items():
         names = sorted(set(names))
         if not names:
             continue
-        rule_ids = ["read", "receive", "publish-common"]
+        rule_ids = ["read", "receive", "publish-common", "serve-queries", "ask-status"]
+        if role in COMMANDERS:
+            rule_ids.append("command")
         if PUBLISH[role]:
             rules.append({"id": f"publish-{role}", "permission": "allow", "flows": ["ingress"],
                           "messages": ["put", "delete"], "key_exprs": PUBLISH[role]})

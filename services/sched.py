@@ -23,6 +23,8 @@ import os
 from dataclasses import dataclass
 
 DEFAULT_BY_KIND = {"logger": "background", "sim": "high", "viz": "background"}
+# kinds that must never compete with the chain: only normal or background
+OUT_OF_CHAIN = ("viz",)
 
 
 class PriorityError(ValueError):
@@ -45,6 +47,9 @@ def parse_priority(text: str, kind: str = "") -> Priority:
     if name not in ("realtime", "high", "normal", "background"):
         raise PriorityError(f"'{text}' is not realtime[:1-99], high[:1-20], normal or "
                             "background[:1-19]")
+    if kind in OUT_OF_CHAIN and name in ("realtime", "high"):
+        raise PriorityError(f"'{text}': a {kind} service runs out of the realtime chain "
+                            "(normal or background[:1-19])")
     if name == "normal":
         if arg:
             raise PriorityError(f"'{text}': normal takes no level")

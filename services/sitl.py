@@ -13,8 +13,8 @@ else:
 - an IMU service's CAN interface: the world's IMU node on a socketcand link on loopback;
 - and the world itself (a `sim` service) from the setting's world file (sim/worlds/<setting>.toml:
   the DAE, the sensor models, the emulated vehicles' physics), which holds only the world's keys;
-- the live server (a `viz` service, Foxglove's WebSocket protocol) on loopback, unless the
-  deployment has one (then only its host and port move to loopback).
+- the live server (a `viz` service, Foxglove's WebSocket protocol): the deployment's own, if it
+  has one, listens on loopback; `rockwalk sitl --live` adds one (or sets the port of its own).
 
 Every change is a `Substitution`, printed by `rockwalk sitl` and written to its report; a test
 checks, for every field file, that undoing them gives the field file back. `robot_type = "sim"`
@@ -122,11 +122,12 @@ def _set(raw: dict[str, Any], key: str, value: Any, subs: list[Substitution], wh
 
 
 def sitl_deployment(field: dict[str, Any], world: dict[str, Any], ports: Callable[[str], int],
-                    robot_type: str | None = None, live: bool = True,
-                    live_port: int | None = None) -> tuple[dict[str, Any], list[Substitution]]:
+                    robot_type: str | None = None, live_port: int | None = None
+                    ) -> tuple[dict[str, Any], list[Substitution]]:
     """The SITL deployment of a field deployment (parsed TOML), with the world file's
-    `[world]` table, and every substitution made. `live`: the live server on 127.0.0.1 at
-    `live_port` (None: a free port); False leaves the deployment's own viz service out."""
+    `[world]` table, and every substitution made. `live_port`: run the live server on
+    127.0.0.1 at this port (0: a free one; `rockwalk sitl --live`); None: only the
+    deployment's own live server, if it has one, on loopback."""
     from firmware_bridge.robot import RobotError, robot_class
 
     if "world" not in world:
@@ -187,31 +188,29 @@ def sitl_deployment(field: dict[str, Any], world: dict[str, Any], ports: Callabl
                  "the world's IMU node on loopback")
     sim = {"kind": "sim", "backend": "dae", "params": copy.deepcopy(wp)}
     _set(out, "services.sim", sim, subs, "the world: the 3D DAE and the device emulators")
-    _live(out, subs, ports, live, live_port)
+    _live(out, subs, live_port)
     # the router and the world first: the launcher starts services in file order
     out["services"] = {k: services[k] for k in (*ADDED, *[n for n in services
                                                          if n not in ADDED])}
     return out, subs
 
 
-def _live(out: dict[str, Any], subs: list[Substitution], ports: Callable[[str], int],
-          live: bool, port: int | None) -> None:
-    """The live server of a SITL run: the deployment's own on loopback, or one added; with
-    live False none (the deployment's own taken out)."""
+def _live(out: dict[str, Any], subs: list[Substitution], live_port: int | None) -> None:
+    """The live server of a SITL run on loopback: the deployment's own (its host moved to
+    127.0.0.1, its port to `live_port` when given), or, with `live_port` given and none in the
+    deployment, one added on 127.0.0.1:live_port (0: a free port)."""
     services = out["services"]
     own = [n for n, s in services.items() if s.get("kind") == "viz"]
     for name in own:
-        if not live:
-            subs.append(Substitution(f"services.{name}", copy.deepcopy(services.pop(name)),
-                                     None, "no live server"))
-            continue
-        _set(out, f"services.{name}.params.host", "127.0.0.1", subs, "the live server on loopback")
-        _set(out, f"services.{name}.params.port", port if port is not None else ports("tcp"),
-             subs, "the live server's port")
-    if live and not own:
-        _set(out, "services.viz", {"kind": "viz", "params": {
-            "host": "127.0.0.1", "port": port if port is not None else ports("tcp")}}, subs,
-            "the live server: Foxglove's WebSocket protocol on loopback")
+        _set(out, f"services.{name}.params.host", "127.0.0.1", subs,
+             "the live server on loopback")
+        if live_port is not None:
+            _set(out, f"services.{name}.params.port", live_port, subs, "its port (--live-port)")
+    if live_port is not None and not own:
+        _set(out, "services.viz", {"kind": "viz"}, subs,
+             "--live: the live server (Foxglove's WebSocket protocol)")
+        _set(out, "services.viz.params.host", "127.0.0.1", subs, "on loopback")
+        _set(out, "services.viz.params.port", live_port, subs, "its port (--live-port)")
 
 
 def undo(sitl: dict[str, Any], subs: list[Substitution]) -> dict[str, Any]:

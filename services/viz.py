@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -235,6 +236,8 @@ LIVE_KEYS = (Keys.OBJECT_STATE, "rw/1/robot/*/state", Keys.GAIT_STATUS, Keys.GAI
 # every message of these is served (events are few and each one matters); of the others only
 # the latest per frame
 EVERY_MESSAGE = (Keys.GAIT_EVENT,)
+# the WebSocket subprotocol foxglove-sdk serves (the successor of foxglove.websocket.v1)
+SUBPROTOCOL = "foxglove.sdk.v1"
 
 _NUM = {"type": "number"}
 _EMPTY = {"type": "object", "properties": {}}
@@ -301,9 +304,10 @@ def _schema(t: type) -> Any:
 class VizService(ServiceBase):
     """The live server: Foxglove's WebSocket protocol, the log's topics as they happen and the
     operator's commands as services. The zenoh callbacks keep only the latest message of each
-    key (and every gait event); each frame (`rate_hz`) sends what is new to the clients that
-    subscribed and renders the scene for them. The SDK queues at most `backlog` messages per
-    client and drops the oldest, so a slow or stalled client loses frames and delays nothing."""
+    key (and the last gait events), never wait; each frame (`rate_hz`) sends what is new to the
+    clients that subscribed and renders the scene for them. The SDK queues at most `backlog`
+    messages per client and drops the oldest, so a slow or stalled client loses frames and
+    delays nothing. It runs in the background class (services/sched.py), out of the chain."""
 
     kind = "viz"
 
@@ -313,12 +317,14 @@ class VizService(ServiceBase):
         self.tick_hz = float(self.p.rate_hz)
         self._lock = threading.Lock()
         self._pending: dict[str, tuple[bytes, int]] = {}
-        self._every: deque[tuple[str, bytes, int]] = deque(maxlen=1024)
+        self._every: deque[tuple[str, bytes, int]] = deque(maxlen=256)
+        self._replaced = 0  # messages replaced by a newer one of their key before a frame
         self.scene: Scene | None = None
         self.server: Any = None
         self.context: Any = None
         self.channels: dict[str, Any] = {}
         self.port = 0
+        self.identity = os.environ.get("RW_ZENOH_USER", "")
 
     def setup(self) -> None:
         import foxglove
@@ -347,19 +353,22 @@ class VizService(ServiceBase):
                 message_encoding="json", context=self.context)
         for pattern in LIVE_KEYS:
             self.bus.subscribe_raw(pattern, self._on_raw)
-        self.log.info("live on ws://%s:%d (Foxglove WebSocket) at %.0f Hz; commands: %s",
-                      self.p.host, self.port, self.p.rate_hz, ", ".join(COMMANDS))
+        who = (f"as '{self.identity}'" if self.identity else
+               "without a zenoh user (a router without access control)")
+        self.log.info("live on ws://%s:%d (Foxglove WebSocket, %s) at %g Hz; commands %s: %s",
+                      self.p.host, self.port, SUBPROTOCOL, self.p.rate_hz, who,
+                      ", ".join(COMMANDS))
 
     # --- data --------------------------------------------------------------------------------
     def _on_raw(self, key: str, data: bytes) -> None:
         """zenoh thread: keep the message (the latest of its key), never wait."""
         t_ns = time.time_ns()
         if key in EVERY_MESSAGE:
-            self._every.append((key, data, t_ns))
+            self._every.append((key, data, t_ns))  # bounded: the oldest go first
             return
         with self._lock:
             if key in self._pending:
-                self.extra_counters["dropped"] = self.extra_counters.get("dropped", 0) + 1
+                self._replaced += 1
             self._pending[key] = (data, t_ns)
 
     def _channel(self, key: str) -> Any:
@@ -376,8 +385,11 @@ class VizService(ServiceBase):
         return ch
 
     def tick(self, now: float) -> None:
+        """One frame: the latest message of each key and the new events to the subscribed
+        clients, then the scene."""
         with self._lock:
             pending, self._pending = self._pending, {}
+            self.extra_counters["replaced"] = self._replaced
         batch = [(k, d, t) for k, (d, t) in pending.items()]
         while self._every:
             batch.append(self._every.popleft())
@@ -420,11 +432,12 @@ class VizService(ServiceBase):
                                 handler=lambda request, c=cmd: self._command(c, request))
 
     def _command(self, cmd: str, request: Any) -> bytes:
-        """A service call (on one of the SDK's threads): the planner's queryable, its answer as
-        the response. A bad request, or no answer (the planner down, or this server's identity
-        not allowed to command), is a service call failure with the reason."""
+        """A service call (on one of the SDK's threads): the query `rw/1/ctl/planner/<cmd>`
+        under this server's zenoh identity, the planner's answer as the response. A bad
+        request, or no answer (the planner down, or the router's access control refusing this
+        identity: only the operator may command), fails the call with the reason."""
         try:
-            args = command_args(cmd, bytes(request.payload))
+            args = command_args(cmd, bytes(request.payload or b""))
         except ValueError as e:
             self.count("commands_refused")
             self.log.warning("command %s refused: %s", cmd, e)
@@ -435,10 +448,11 @@ class VizService(ServiceBase):
         except (TimeoutError, RuntimeError) as e:
             self.count("commands_failed")
             self.log.warning("command %s: %s", cmd, e)
+            who = f"'{self.identity}'" if self.identity else "no zenoh user"
             raise RuntimeError(
                 f"{cmd}: no answer from the planner within {self.p.command_timeout_s:g} s (is "
-                "it running, and may this server's identity command? only the operator "
-                "may)") from None
+                f"it running? this server commands as {who}; only the operator identity may "
+                "command)") from None
         self.count("commands")
         (self.log.debug if cmd == "status" else self.log.info)(
             "command %s %s from Foxglove client %s -> %s", cmd, args,

@@ -42,6 +42,13 @@ def register(sub) -> None:
     number(p, "--duration", Range(0.0, 86400.0, "s", hi_in=True), default=90.0,
            help="seconds of walking after the start command")
     p.add_argument("--out", default="runs/sitl", metavar="DIR", help="run directory")
+    p.add_argument("--live", action="store_true",
+                   help="serve the run live to Foxglove (the live server, a viz service: "
+                        "ws://127.0.0.1:8765, docs/foxglove.md)")
+    number(p, "--live-port", Range(0, 65535, lo_in=True, hi_in=True, integer=True),
+           metavar="PORT", default_text="8765",
+           help="the live server's port (0: a free one, printed with the substitutions); "
+                "implies --live")
     p.add_argument("--print-config", action="store_true",
                    help="print the SITL deployment (TOML, the substitutions as comments) and "
                         "exit without running")
@@ -68,9 +75,10 @@ def config_for(setting: str) -> Path:
 
 
 def sitl_config(setting: str, robot_type: str | None = None, estimator: str | None = None,
-                world: str | None = None, ports=None) -> tuple[str, list, Path]:
+                world: str | None = None, ports=None, live_port: int | None = None
+                ) -> tuple[str, list, Path]:
     """The SITL deployment (TOML text) of a setting or deployment file, its substitutions and
-    the source file."""
+    the source file. `live_port`: the live server on it (0: a free port, chosen here)."""
     import tomli_w
 
     from services.sitl import FreePorts, SitlError, Substitution, load_toml, sitl_deployment
@@ -82,8 +90,11 @@ def sitl_config(setting: str, robot_type: str | None = None, estimator: str | No
         setting_name = str(raw.get("deployment", {}).get("setting", ""))
         wpath = Path(world) if world else default_world(setting_name)
         wraw = load_toml(wpath, "world file")
-        out, subs = sitl_deployment(raw, wraw, ports or FreePorts(),
-                                    robot_type if robot_type == "sim" else None)
+        ports = ports or FreePorts()
+        if live_port == 0:
+            live_port = ports("tcp")
+        out, subs = sitl_deployment(raw, wraw, ports, robot_type if robot_type == "sim"
+                                    else None, live_port)
     except SitlError as e:
         raise CliError(f"{src}: {e}") from None
     if estimator in ("filter", "truth"):
@@ -191,10 +202,11 @@ def wait_robots_ok(session, ids: list[str], timeout: float, settle: float = 1.0)
 def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
              verbose: bool = False, kill: list[tuple[float, str]] | None = None,
              progress_cb=None, estimator: str | None = None, world: str | None = None,
-             on_substitutions=None) -> dict:
+             on_substitutions=None, live_port: int | None = None) -> dict:
     """Run one SITL walk of a setting's deployment (or a deployment file); returns the report
     (also written to out/). robot_type "sim": every robot the emulator-free model. `kill`:
-    (seconds after the start command, service) pairs to SIGKILL mid-run (fault injection)."""
+    (seconds after the start command, service) pairs to SIGKILL mid-run (fault injection).
+    `live_port`: the live server on it (0: a free one; the report's `live` says where)."""
     from firmware_bridge.robot import robot_class
     from services.bus import BusConfig, call, open_session
     from services.config import ConfigError, load_deployment
@@ -207,7 +219,7 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     for old in [*out.glob("robot-*.json"), *out.glob("sim-world.json"),
                 *out.glob("px4-faults.json")]:
         old.unlink()
-    text, subs, src = sitl_config(setting, robot_type, estimator, world)
+    text, subs, src = sitl_config(setting, robot_type, estimator, world, live_port=live_port)
     if on_substitutions is not None:
         on_substitutions(subs)
     cfg = out / "deployment.toml"
@@ -300,6 +312,7 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     rep["deployment"] = str(src)
     rep["robot_type"] = robot_type or "as configured"
     rep["substitutions"] = [s.as_dict() for s in subs]
+    rep["live"] = live_url(dep)
     for s in dep.robots():
         rb = rep["robots"].setdefault(s.robot_id, {})
         rb["type"] = s.robot_type
@@ -312,6 +325,14 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
     (out / "report.json").write_text(json.dumps(_clean(rep), indent=1) + "\n")
     (out / "report.md").write_text(markdown(rep, figs))
     return rep
+
+
+def live_url(dep) -> str | None:
+    """Where the deployment's live server listens (ws://HOST:PORT), None without one."""
+    for s in dep.services.values():
+        if s.kind == "viz":
+            return f"ws://{s.params.host}:{s.params.port}"
+    return None
 
 
 def _commented(text: str, subs: list, src: Path) -> str:
@@ -360,8 +381,11 @@ def run(args) -> int:
     source = args.config or args.setting
     robot_type = None if args.robot_type == "as-configured" else args.robot_type
     estimator = None if args.estimator == "as-configured" else args.estimator
+    live_port = args.live_port if args.live_port is not None else (8765 if args.live
+                                                                     else None)
     if args.print_config:
-        text, subs, src = sitl_config(source, robot_type, estimator, args.world)
+        text, subs, src = sitl_config(source, robot_type, estimator, args.world,
+                                      live_port=live_port)
         sys.stdout.write(_commented(text, subs, src))
         return 0
     if not args.duration > 0:
@@ -378,7 +402,8 @@ def run(args) -> int:
         task = bar.add_task(f"sitl {source}", total=1.0)
         rep = run_sitl(source, robot_type, args.duration, out, args.verbose,
                        progress_cb=lambda f: bar.update(task, completed=f),
-                       estimator=estimator, world=args.world, on_substitutions=show)
+                       estimator=estimator, world=args.world, on_substitutions=show,
+                       live_port=live_port)
     emit({k: rep[k] for k in KEYS} | {"report": str(out / "report.md")}, args.json,
          title=f"sitl {source}")
     if not args.json:

@@ -87,6 +87,34 @@ def test_who_may_publish(bus, listener: str, pattern: str, key: str, senders: tu
     sub.undeclare()
 
 
+def _ask(session: zenoh.Session, key: str) -> bytes | None:
+    for rep in session.get(key, payload=b"{}", timeout=1.0):
+        if rep.ok is not None:
+            return rep.ok.payload.to_bytes()
+    return None
+
+
+def test_only_the_operator_commands_anyone_asks_status(bus):
+    """The planner's commands are queries: the router lets them in from the operator alone
+    (a robot or the mocap bridge cannot abort a walk), and `status` from anyone."""
+    _, s = bus
+    heard: list[str] = []
+
+    def serve(q: zenoh.Query) -> None:
+        cmd = str(q.key_expr).rsplit("/", 1)[-1]
+        heard.append(cmd)
+        q.reply(q.key_expr, cmd.encode())
+
+    qbl = s["planner"].declare_queryable("rw/1/ctl/planner/*", serve)
+    time.sleep(0.3)
+    assert _ask(s["operator"], "rw/1/ctl/planner/abort") == b"abort"
+    for who in ("quad1", "mocap"):
+        assert _ask(s[who], "rw/1/ctl/planner/abort") is None, f"{who}'s abort got through"
+        assert _ask(s[who], "rw/1/ctl/planner/status") == b"status"
+    assert heard == ["abort", "status", "status"]
+    qbl.undeclare()
+
+
 def test_unauthenticated_and_wrong_password_are_refused(bus):
     port, _ = bus
     with pytest.raises(zenoh.ZError):
