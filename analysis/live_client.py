@@ -18,10 +18,10 @@ import json
 import struct
 import threading
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from typing import Any
 
-SUBPROTOCOL = "foxglove.sdk.v1"
+SUBPROTOCOL = "foxglove.sdk.v1"  # foxglove-sdk's name for the foxglove.websocket.v1 protocol
 OP_MESSAGE_DATA = 0x01
 OP_SERVICE_CALL_RESPONSE = 0x03
 OP_SERVICE_CALL_REQUEST = 0x02
@@ -33,15 +33,20 @@ class LiveError(RuntimeError):
 
 class LiveClient:
     """One WebSocket connection, served by its own thread's asyncio loop; the methods are
-    synchronous and thread-safe. `received[topic]` lists (monotonic arrival time, server
-    timestamp ns, payload bytes) of every message that arrived."""
+    synchronous and thread-safe. `received[topic]` holds (monotonic arrival time, server
+    timestamp ns, payload bytes) of the last `keep` messages that arrived on it."""
 
-    def __init__(self, url: str, timeout: float = 20.0) -> None:
+    def __init__(self, url: str, timeout: float = 20.0, keep: int = 5000) -> None:
         self.url = url
+        self.subprotocol: str | None = None  # what the server agreed to
         self.server_info: dict[str, Any] = {}
         self.channels: dict[str, dict[str, Any]] = {}
         self.services: dict[str, dict[str, Any]] = {}
-        self.received: dict[str, list[tuple[float, int, bytes]]] = defaultdict(list)
+        # the last `keep` messages of each topic; `counts`, `nbytes`: all that arrived
+        self.received: dict[str, deque[tuple[float, int, bytes]]] = defaultdict(
+            lambda: deque(maxlen=keep))
+        self.counts: dict[str, int] = defaultdict(int)
+        self.nbytes = 0
         self.statuses: list[dict[str, Any]] = []
         self._subs: dict[int, str] = {}
         self._calls: dict[int, asyncio.Future] = {}
@@ -74,6 +79,7 @@ class LiveClient:
             try:
                 self._ws = await websockets.connect(self.url, subprotocols=[SUBPROTOCOL],
                                                     max_size=None, open_timeout=5.0)
+                self.subprotocol = self._ws.subprotocol
                 break
             except (OSError, websockets.exceptions.WebSocketException, TimeoutError):
                 if time.monotonic() > deadline:
@@ -122,7 +128,10 @@ class LiveClient:
             sub, t_ns = struct.unpack_from("<IQ", data, 1)
             topic = self._subs.get(sub)
             if topic is not None:
-                self.received[topic].append((time.monotonic(), t_ns, bytes(data[13:])))
+                payload = bytes(data[13:])
+                self.received[topic].append((time.monotonic(), t_ns, payload))
+                self.counts[topic] += 1
+                self.nbytes += len(payload)
         elif op == OP_SERVICE_CALL_RESPONSE:
             _, call_id, n = struct.unpack_from("<III", data, 1)
             f = self._calls.pop(call_id, None)
@@ -184,7 +193,7 @@ class LiveClient:
 
         try:
             data = self._submit(go()).result(timeout + 1.0)
-        except (TimeoutError, asyncio.TimeoutError):
+        except TimeoutError:
             raise LiveError(f"{service}: no response within {timeout:.0f} s") from None
         return json.loads(data)
 

@@ -177,7 +177,7 @@ class VizParams(_S):
     host: str = "127.0.0.1"
     port: int = 8765
     rate_hz: float = 20.0
-    backlog: int = 64
+    backlog: int = 256
     command_timeout_s: float = 3.0
 
 

@@ -163,13 +163,17 @@ class Scene:
                     "C": np.asarray(C, float)}
         if not self.g_path or np.hypot(self.g_path[-1]["x"] - G[0],
                                        self.g_path[-1]["y"] - G[1]) > 0.005:
-            self.g_path.append(_v(G))
+            # to 0.1 mm: the path is most of a scene message
+            self.g_path.append({k: round(float(v), 4) for k, v in zip("xyz", G, strict=True)})
 
     def robot_state(self, robot_id: str, position) -> None:
         self.robots[robot_id] = np.asarray(position, float)
 
-    def render(self, t_ns: int) -> tuple[bytes, bytes] | None:
-        """(SceneUpdate, FrameTransform) JSON, or None before the first object state."""
+    def render(self, t_ns: int, with_path: bool = True) -> tuple[bytes, bytes] | None:
+        """(SceneUpdate, FrameTransform) JSON, or None before the first object state.
+        with_path False leaves the G path's entity out of the update (Foxglove keeps the one
+        it has: an update replaces only the entities it carries); the path is most of the
+        message, so the live server sends it at a lower rate."""
         if self.q is None:
             return None
         R = body_rotation(self.q)
@@ -190,9 +194,10 @@ class Scene:
             spheres.append({"pose": {"position": _v(self.target), "orientation": ident},
                             "size": {"x": 0.09, "y": 0.09, "z": 0.09},
                             "color": _color(1, 0.5, 0, 0.35)})
-        lines = [{"type": 0, "pose": {"position": _v((0, 0, 0)), "orientation": ident},
-                  "thickness": 0.01, "scale_invariant": False, "points": list(self.g_path),
-                  "color": _color(1, 0.2, 0.2), "colors": [], "indices": []}]
+        path = [{"type": 0, "pose": {"position": _v((0, 0, 0)), "orientation": ident},
+                 "thickness": 0.01, "scale_invariant": False, "points": list(self.g_path),
+                 "color": _color(1, 0.2, 0.2), "colors": [], "indices": []}]
+        lines = []
         texts = []
         if self.phase:
             texts.append(_text(D + axis * (L + 0.25), f"{self.phase}  step {self.steps}", 16.0))
@@ -219,8 +224,9 @@ class Scene:
         scene = {"deletions": [], "entities": [
             entity("object", cylinders=[cone]),
             entity("points", spheres=spheres),
-            entity("paths", lines=lines),
+            entity("cables", lines=lines),
             entity("labels", texts=texts),
+            *([entity("path", lines=path)] if with_path else []),
         ]}
         tf = {"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "object",
               "translation": _v(D), "rotation": _quat(R)}
@@ -236,6 +242,8 @@ LIVE_KEYS = (Keys.OBJECT_STATE, "rw/1/robot/*/state", Keys.GAIT_STATUS, Keys.GAI
 # every message of these is served (events are few and each one matters); of the others only
 # the latest per frame
 EVERY_MESSAGE = (Keys.GAIT_EVENT,)
+# the G path's rate in the live scene (the rest of the scene: every frame)
+PATH_HZ = 1.0
 # the WebSocket subprotocol foxglove-sdk serves (the successor of foxglove.websocket.v1)
 SUBPROTOCOL = "foxglove.sdk.v1"
 
@@ -319,6 +327,7 @@ class VizService(ServiceBase):
         self._pending: dict[str, tuple[bytes, int]] = {}
         self._every: deque[tuple[str, bytes, int]] = deque(maxlen=256)
         self._replaced = 0  # messages replaced by a newer one of their key before a frame
+        self._t_path = -1e9
         self.scene: Scene | None = None
         self.server: Any = None
         self.context: Any = None
@@ -407,7 +416,10 @@ class VizService(ServiceBase):
         scene_ch, tf_ch = self.channels[SCENE_TOPIC], self.channels[TF_TOPIC]
         if self.scene is not None and (scene_ch.has_sinks() or tf_ch.has_sinks()):
             t_ns = time.time_ns()
-            r = self.scene.render(t_ns)
+            with_path = now - self._t_path >= 1.0 / PATH_HZ
+            if with_path:
+                self._t_path = now
+            r = self.scene.render(t_ns, with_path)
             if r is not None:
                 scene_ch.log(r[0], log_time=t_ns)
                 tf_ch.log(r[1], log_time=t_ns)

@@ -273,6 +273,8 @@ BAD = [
     (["imu-listen", "--interface", "bogus", "--duration", "600"],
      "'bogus' is not a python-can interface"),
     (["sitl", "--duration", "0"], "--duration: must be in (0, 86400] s"),
+    (["sitl", "--live-port", "70000"], "--live-port: must be in [0, 65535], got 70000"),
+    (["sitl", "--live-port", "http"], "--live-port: expected an integer, got 'http'"),
     (["warmup", "/nonexistent/d.toml"], "no such deployment file: /nonexistent/d.toml"),
 ]
 

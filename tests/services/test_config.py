@@ -32,6 +32,11 @@ def test_field_deployments_load_and_match_their_team(setting):
     ('[services.e]\nkind = "estimator"\nbackend = "magic"\n', "services.e.backend"),
     ('[services.x]\nkind = "teleporter"\n', "services.x.kind"),
     ('[bus]\nrouter = "udp/1.2.3.4:1"\n[services.r]\nkind = "router"\n', "bus.router"),
+    ('[services.v]\nkind = "viz"\nparams = { port = 70000 }\n', "services.v.params.port"),
+    ('[services.v]\nkind = "viz"\nparams = { rate_hz = 0.0 }\n', "services.v.params.rate_hz"),
+    ('[services.v]\nkind = "viz"\nparams = { host = " " }\n', "services.v.params.host"),
+    ('[services.v]\nkind = "viz"\npriority = "realtime"\n', "out of the realtime chain"),
+    ('[services.v]\nkind = "viz"\npriority = "high:5"\n', "out of the realtime chain"),
 ])
 def test_bad_fields_are_named(tmp_path, body, field):
     p = tmp_path / "d.toml"

@@ -86,7 +86,7 @@ def test_logger_records_every_key_with_its_schema_and_foxglove_topics(
     assert any(t.startswith("rw/1/health/logger") for t in channels)
     scene = next(json.loads(x.data) for x in iter_messages(out) if x.topic == "/viz/scene")
     ids = {e["id"] for e in scene["entities"]}
-    assert ids == {"object", "points", "paths"}
+    assert ids == {"object", "points", "cables", "labels", "path"}  # the log: every frame whole
     cone = scene["entities"][0]["cylinders"][0]
     assert cone["top_scale"] == 0.0 and cone["size"]["z"] == pytest.approx(1.5)
     if shutil.which("pymcap-cli"):  # an independent CLI, only if already installed

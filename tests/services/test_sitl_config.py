@@ -87,3 +87,47 @@ def test_a_field_file_that_runs_a_world_is_refused():
     field["services"]["sim"] = {"kind": "sim"}
     with pytest.raises(ValueError, match="already has a service 'sim'"):
         sitl_deployment(field, load_toml(world_file("single-arm-caging"), "w"), FreePorts())
+
+
+def _cli(*args: str):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "cli.main", "sitl", *args], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_live_adds_the_live_server_on_loopback_and_only_when_asked():
+    """`rockwalk sitl --live` serves the run on 127.0.0.1:8765 (a viz service, out of the
+    realtime class), `--live-port` on another port (0: a free one, chosen before launch so the
+    substitutions say where); without either, no live server (the field files run none)."""
+    for args, port in ((["--live"], 8765), (["--live-port", "9876"], 9876),
+                       (["--live", "--live-port", "0"], None)):
+        r = _cli("--print-config", *args)
+        assert r.returncode == 0, r.stderr
+        sitl = tomllib.loads(r.stdout)
+        viz = sitl["services"]["viz"]
+        assert viz["kind"] == "viz" and viz["params"]["host"] == "127.0.0.1"
+        if port is None:
+            assert 1024 <= viz["params"]["port"] <= 65535
+        else:
+            assert viz["params"]["port"] == port
+        assert "services.viz: (added)" in r.stdout
+    r = _cli("--print-config")
+    assert not any(s.get("kind") == "viz" for s in tomllib.loads(r.stdout)["services"].values())
+
+
+def test_a_field_files_own_live_server_moves_to_loopback_and_undoes(tmp_path):
+    field = load_toml(field_file("dual-quad-cable"), "field file")
+    field["services"]["viz"] = {"kind": "viz", "params": {"host": "0.0.0.0", "port": 8765}}
+    world = load_toml(world_file("dual-quad-cable"), "world file")
+    for live_port, port in ((None, 8765), (4321, 4321)):
+        sitl, subs = sitl_deployment(field, world, FreePorts(), live_port=live_port)
+        assert sitl["services"]["viz"]["params"] == {"host": "127.0.0.1", "port": port}
+        assert prune_empty(undo(sitl, subs)) == prune_empty(field)
+        p = tmp_path / "sitl.toml"
+        import tomli_w
+
+        p.write_text(tomli_w.dumps(sitl))
+        dep = load_deployment(p)
+        assert str(dep.services["viz"].priority) == "background:10"
