@@ -269,3 +269,29 @@ def test_command_args_passes_the_planners_fields():
     assert command_args("abort", json.dumps({"reason": "tree"}).encode()) == {"reason": "tree"}
     with pytest.raises(ValueError, match="no command"):
         command_args("land", b"")
+
+
+@pytest.mark.parametrize("setting", ["single-arm-caging", "single-quad-caging", "dual-arm-cable",
+                                     "dual-quad-cable"])
+def test_the_field_files_live_server_uncommented_is_valid_on_loopback(setting, tmp_path):
+    """Each field file carries the live server commented out (off in the field); uncommented
+    it is a valid service on the ground station's loopback, out of the realtime class."""
+    from services.config import load_deployment
+    from services.sitl import field_file
+
+    text = field_file(setting).read_text()
+    block = text[text.index("# [services.viz]"):]
+    assert "[services.viz]" not in text.replace("# [services.viz]", "")
+    on = text.replace(block, "\n".join(line.removeprefix("# ") for line in block.splitlines()))
+    p = tmp_path / "field.toml"
+    p.write_text(on)
+    viz = load_deployment(p).services["viz"]
+    assert (viz.kind, viz.params.host, viz.params.port) == ("viz", "127.0.0.1", 8765)
+    assert viz.priority.policy == "background"
+    if setting == "dual-quad-cable":  # as the ground station checks it
+        import subprocess
+        import sys
+
+        r = subprocess.run([sys.executable, "-m", "cli.main", "service", "viz", "--config",
+                            str(p), "--check"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr

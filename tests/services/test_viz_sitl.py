@@ -66,7 +66,7 @@ def test_live_a_foxglove_client_watches_the_flagship_walk_and_aborts_it(tmp_path
     assert 0.5 * rate <= seen["scene_hz"] <= 1.2 * rate, seen["scene_hz"]
     assert 0.5 * rate <= seen["state_hz"] <= 1.2 * rate, seen["state_hz"]
     ents = {e["id"] for e in seen["scene"]["entities"]}
-    assert {"object", "points", "paths"} <= ents
+    assert {"object", "points", "cables", "labels"} <= ents
     assert seen["abort"]["ok"] is True and seen["abort"]["phase"] == "ABORT"
     assert seen["phase_after"] == "ABORT"
     # the planner's own record: the abort in the log, with the operator's reason
