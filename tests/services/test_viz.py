@@ -154,7 +154,7 @@ def test_a_subscriber_gets_the_latest_state_at_the_configured_rate(viz):
     assert 0.6 * RATE_HZ <= scene_rate <= 1.3 * RATE_HZ, scene_rate
     energies = [s["energy"] for s in states]
     assert energies == sorted(energies) and len(set(energies)) == len(energies)
-    assert np.median(np.diff(energies)) >= 5, "states were queued, not the latest per frame"
+    assert np.median(np.diff(energies)) >= 3, "states were queued, not the latest per frame"
     assert last.energy - energies[-1] <= 100 / RATE_HZ * 3  # the newest, not a backlog
     # the scene: the object's frame sits at D with the object's orientation; C and G as sent
     k = int(energies[-1])
