@@ -483,7 +483,11 @@ class SimService(ServiceBase):
         # motion (World.history); beyond max_lag_s it pauses instead (its data stays usable)
         if now - w.t > self.p.max_lag_s:
             self.deadline_misses += 1
-            self.count("paused_ms", int((now - w.t - self.p.max_lag_s) * 1e3))
+            skipped = now - w.t - self.p.max_lag_s
+            self.count("paused_ms", int(skipped * 1e3))
+            if skipped > 0.1:  # a stall the robots' loops and the emulators will have seen
+                self.log.warning("world starved of CPU: %.0f ms of its motion skipped",
+                                 skipped * 1e3)
             w.t = now - self.p.max_lag_s
         if now - w.t > 2.0 / self.tick_hz:
             self.count("behind_ticks")

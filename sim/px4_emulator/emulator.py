@@ -79,6 +79,7 @@ DEFAULT_RATES: dict[int, float] = {
 
 EARTH_R = 6378137.0
 FORCE_MAGIC = 21196
+STALL_S = 0.1  # a gap in the emulator's loop longer than this is the host not scheduling it
 
 
 @dataclass
@@ -168,6 +169,11 @@ class Px4Emulator:
         self._sp_times: deque[float] = deque(maxlen=50)
         self._vision_times: deque[float] = deque(maxlen=100)
         self._vision_last: tuple[float, np.ndarray, float] | None = None
+        # time this emulator's own loop was not scheduled (the SITL machine starved): its
+        # estimator's timeouts skip it, as lockstep SITL stops PX4's clock with the world's
+        self.stalled_s = 0.0
+        self._stalled_at_vision = 0.0
+        self._last_clock = self.t0
         self.home_local = self.model.position.copy()
         self._rates = dict(DEFAULT_RATES)
         self._next_send: dict[int, float] = {}
@@ -295,8 +301,12 @@ class Px4Emulator:
 
     # ---- estimator validity --------------------------------------------------------------------
     def _vision_fresh(self, now: float) -> bool:
-        # EKF2 keeps a position estimate ~1 s without aiding (dead reckoning), then drops it
-        return self._vision_last is not None and now - self._vision_last[0] < 1.0
+        # EKF2 keeps a position estimate ~1 s without aiding (dead reckoning), then drops it;
+        # a stall of this loop (and of the world feeding the mocap) does not age it
+        if self._vision_last is None:
+            return False
+        age = now - self._vision_last[0] - (self.stalled_s - self._stalled_at_vision)
+        return age < 1.0
 
     def _position_valid(self, now: float) -> bool:
         ev = int(self.params["EKF2_EV_CTRL"])
@@ -317,9 +327,9 @@ class Px4Emulator:
 
     # ---- main loop ---------------------------------------------------------------------------
     def _run(self) -> None:
-        next_tick = time.monotonic()
+        next_tick = self._last_clock = time.monotonic()
         while self._running:
-            now = time.monotonic()
+            now = self._clock()
             timeout = max(0.0, next_tick - now)
             try:
                 r, _, _ = select.select([self._sock], [], [], timeout)
@@ -327,7 +337,7 @@ class Px4Emulator:
                 break
             if r:
                 self._receive()
-            now = time.monotonic()
+            now = self._clock()
             steps = 0
             while now >= next_tick and steps < 10:
                 with self._lock:
@@ -336,8 +346,18 @@ class Px4Emulator:
                 steps += 1
             if now - next_tick > 0.5:  # fell far behind (machine busy): resynchronize
                 next_tick = now
+            now = self._clock()
             with self._lock:
                 self._send_streams(now)
+
+    def _clock(self) -> float:
+        """The monotonic time; a gap since the last reading longer than STALL_S (this loop not
+        scheduled, or kept from its lock) is added to `stalled_s`."""
+        now = time.monotonic()
+        if now - self._last_clock > STALL_S:
+            self.stalled_s += now - self._last_clock - self.dt
+        self._last_clock = now
+        return now
 
     def _receive(self) -> None:
         while True:
@@ -584,6 +604,7 @@ class Px4Emulator:
         self.counters["vision"] += 1
         self._vision_times.append(now)
         self._vision_last = (now, pos_world, yaw_world)
+        self._stalled_at_vision = self.stalled_s
         ref_p, ref_yaw = self.model.position, self.model.yaw
         h = self._truth_hist
         if h and h[0][0] <= t_sample <= now + 1e-3:

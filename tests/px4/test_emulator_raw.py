@@ -230,3 +230,51 @@ def test_world_force_hook_loads_the_vehicle(make_emulator, raw_client) -> None:
     time.sleep(0.3)
     assert emu.counters["bad_forces"] > 10
     assert emu.snapshot()["position"][2] == pytest.approx(1.5, abs=0.05)
+
+
+def test_a_stall_of_the_emulator_does_not_age_its_vision(make_emulator, raw_client) -> None:
+    """In SITL the world that feeds the mocap and the emulator share a process: starved of CPU,
+    both stop together. The emulator's own stall does not count against the vision timeout
+    (lockstep SITL stops PX4's clock with the world's); vision lost while it runs does."""
+    emu = make_emulator(gps=False, px4_params={"EKF2_EV_CTRL": 11, "EKF2_HGT_REF": 3,
+                                               "MIS_TAKEOFF_ALT": 1.0})
+    c = raw_client(emu.client[1])
+    c.wait("HEARTBEAT")
+    feeding = threading.Event()
+    feeding.set()
+    stop = threading.Event()
+
+    def vision() -> None:
+        while not stop.is_set():
+            if feeding.is_set():
+                s = emu.snapshot()
+                n, e, d = world_to_ned(s["position"])
+                c.mav.vision_position_estimate_send(int(s["t"] * 1e6), n, e, d, 0, 0, 0)
+            time.sleep(1 / 50)
+
+    th = threading.Thread(target=vision, daemon=True)
+    th.start()
+    R = mavlink
+    try:
+        c.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health & 0x10000000, 3.0,
+               since=time.monotonic())
+        assert c.command(R.MAV_CMD_COMPONENT_ARM_DISARM, 1) == R.MAV_RESULT_ACCEPTED
+        assert c.command(R.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7) == R.MAV_RESULT_ACCEPTED
+        c.wait("HEARTBEAT", lambda m: m.custom_mode == custom("AUTO.LOITER"), 10.0,
+               since=time.monotonic() + 0.5)
+        # the host stalls the emulator and the mocap's source together for 1.5 s
+        feeding.clear()
+        with emu._lock:  # noqa: SLF001 - its loop kept from running, as a starved thread
+            time.sleep(1.5)
+        feeding.set()
+        time.sleep(1.0)
+        assert emu.stalled_s > 1.3
+        assert emu.counters["failsafes"] == 0 and emu.snapshot()["mode"] == "AUTO.LOITER"
+        # the vision lost for 1.5 s while the emulator runs: the position failsafe lands it
+        t = time.monotonic()
+        feeding.clear()
+        c.wait("STATUSTEXT", lambda m: "no local position" in m.text, 2.5, since=t)
+        assert emu.snapshot()["mode"] == "AUTO.LAND" and emu.counters["failsafes"] == 1
+    finally:
+        stop.set()
+        th.join()
