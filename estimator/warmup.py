@@ -97,5 +97,9 @@ def warm_up(est: ObjectEstimator, seconds: float = 2.0, imu_hz: float = 100.0,
                                    gyro=np.array(gyro, float), accel=np.array(f, float)))
             est.state(tk)
             states += 1
+    # a state asked for ahead of the last sample (after a gap in the stream): the prediction
+    # kernel, which state() at a sample's own time never reaches
+    est.state(float(t[-1]) + 0.05)
+    states += 1
     return {"states": states, "initialized": bool(est.initialized),
             "counters": dict(est.counters)}

@@ -306,6 +306,8 @@ def _estimator(svc, conn, ready) -> dict:
             svc.handle(*svc.queue.get_nowait())
             n += 1
     last = bus.last.get(Keys.OBJECT_STATE)
+    if last is not None:  # the state after a gap in the stream: predicted past the last sample
+        svc.est.state(float(last.t_meas) + 0.3)
     return {"messages": n, "valid": bool(last.valid) if last else False,
             "counters": dict(svc.est.counters)}
 
