@@ -136,6 +136,38 @@ def wait_planner(session, timeout: float) -> dict:
     raise CliError(f"the planner was not ready within {timeout:.0f} s: {last}")
 
 
+STOP_WAIT_S = 30.0      # STOP + RAISE normally end well within this
+STOP_WAIT_MAX_S = 150.0  # while the rocking keeps dying down, the wait is extended to this
+STOP_EXTEND_S = 15.0     # by this much past each new low of the step energy
+
+
+def wait_stopped(session, emit_line) -> dict:
+    """Until the gait is back in IDLE (or ABORT) after a stop. STOP may take long when its
+    tilts no longer take energy out and the rolling loss alone damps the rocking: while each
+    new low of the step energy is 5 % under the last, the wait goes on (STOP_EXTEND_S past
+    it, up to STOP_WAIT_MAX_S),
+    with a progress line every 10 s. Returns the planner's last status."""
+    from services.bus import call
+    from services.messages import Keys
+
+    t0 = time.monotonic()
+    deadline, best, said, e0, st = t0 + STOP_WAIT_S, float("inf"), t0, None, {}
+    while (now := time.monotonic()) < deadline:
+        st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
+        if st.get("phase") in ("IDLE", "ABORT"):
+            break
+        e = st.get("energy")
+        if isinstance(e, (int, float)) and e < 0.95 * best:
+            best, e0 = e, e0 if e0 is not None else e
+            deadline = min(t0 + STOP_WAIT_MAX_S, max(deadline, now + STOP_EXTEND_S))
+        if now - said >= 10.0 and e0:
+            said = now
+            emit_line(f"stopping: {st.get('phase')} for {now - t0:.0f} s, step energy "
+                      f"{100 * best / e0:.0f} % of the walk's")
+        time.sleep(0.5)
+    return st
+
+
 def wait_robots(session, names: list[str], timeout: float) -> None:
     """Until every named robot service is up (its liveliness token: after connect and, for an
     arm, after its move to the start)."""
@@ -263,11 +295,7 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                 if failure is not None:
                     raise RuntimeError("not started")
                 answers["stop"] = call(session, Keys.ctl("planner", "stop"), {})
-                for _ in range(60):  # let STOP and RAISE finish
-                    st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
-                    if st.get("phase") in ("IDLE", "ABORT"):
-                        break
-                    time.sleep(0.5)
+                st = wait_stopped(session, launcher.emit)
                 if flying:  # slacken the cables and land (planner.flight), then disarm
                     for _ in range(60):
                         st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)

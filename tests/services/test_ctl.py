@@ -61,3 +61,41 @@ def test_ctl_without_planner_says_so(router):
     r = subprocess.run([sys.executable, "-m", "cli.main", "ctl", "status", "--router", router,
                         "--timeout", "0.5"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "is the service running" in r.stderr
+
+
+def _stopping_planner(client, energy_at, idle_after: float):
+    """A planner's status queryable: in STOP with the step energy energy_at(t) until
+    idle_after s, then IDLE."""
+    planner = client("planner")
+    t0 = time.monotonic()
+
+    def on_query(q):
+        t = time.monotonic() - t0
+        phase = "IDLE" if t >= idle_after else "STOP"
+        reply_json(q, {"ok": True, "phase": phase, "energy": energy_at(t)})
+
+    planner.queryable("rw/1/ctl/planner/status", on_query)
+    time.sleep(0.3)
+
+
+@pytest.mark.parametrize("decays, stopped", [(True, True), (False, False)],
+                         ids=["damping-waits", "stuck-gives-up"])
+def test_sitl_waits_for_a_slow_stop_while_the_rocking_dies_down(client, monkeypatch, decays,
+                                                                stopped):
+    """A STOP damped by the rolling loss alone takes longer than the usual wait: while the
+    step energy keeps falling the wait is extended; a STOP that does not damp is given up."""
+    from cli.commands import sitl
+
+    monkeypatch.setattr(sitl, "STOP_WAIT_S", 1.0)
+    monkeypatch.setattr(sitl, "STOP_EXTEND_S", 1.0)
+    monkeypatch.setattr(sitl, "STOP_WAIT_MAX_S", 6.0)
+    _stopping_planner(client, (lambda t: 0.1 * 0.8 ** t) if decays else (lambda t: 0.1),
+                      idle_after=3.0)
+    lines: list[str] = []
+    t0 = time.monotonic()
+    st = sitl.wait_stopped(client("sitl").session, lines.append)
+    took = time.monotonic() - t0
+    if stopped:
+        assert st["phase"] == "IDLE" and 2.9 < took < 4.5
+    else:
+        assert st["phase"] == "STOP" and 0.9 < took < 2.0
