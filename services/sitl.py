@@ -36,6 +36,10 @@ from planner.settings import SETTINGS  # noqa: F401 - re-exported: the settings 
 ROOT = Path(__file__).resolve().parent.parent
 WORLD_DIR = ROOT / "sim" / "worlds"
 ADDED = ("router", "sim")  # the services SITL adds: the site router and the world
+# the world's SCHED_FIFO level when the chain runs realtime (at 10): the chain preempts it, and
+# nothing outside the chain starves it (in the time-sharing class, even at nice -10, a busy
+# neighbour and the chain's bursts together kept it off the CPU for a second)
+WORLD_RT_LEVEL = 5
 
 
 def field_dir() -> Path:
@@ -182,6 +186,8 @@ def sitl_deployment(field: dict[str, Any], world: dict[str, Any], ports: Callabl
                  {"host": "127.0.0.1", "port": ports("tcp")}, subs,
                  "the world's IMU node on loopback")
     sim = {"kind": "sim", "backend": "dae", "params": copy.deepcopy(wp)}
+    if realtime:  # below the chain, above every other program: hardware is never starved
+        sim["priority"] = f"realtime:{WORLD_RT_LEVEL}"
     _set(out, "services.sim", sim, subs, "the world: the 3D DAE and the device emulators")
     # the router and the world first: the launcher starts services in file order
     out["services"] = {k: services[k] for k in (*ADDED, *[n for n in services
