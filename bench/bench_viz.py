@@ -90,7 +90,9 @@ def bench(duration: float, out: Path) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--duration", type=float, default=25.0, help="each SITL walk (s)")
+    ap.add_argument("--duration", type=float, default=60.0,
+                    help="each SITL run (s after the start command; pre-tension, tip and "
+                         "swing-up come before the walk)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="rw-bench-viz-") as tmp:
         res = bench(args.duration, Path(tmp))
