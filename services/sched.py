@@ -8,9 +8,9 @@ A service's `priority` (deployment file, per service) is one of
   time slice: on a loaded 2-core host this is what keeps the setpoint latency's tail short.
 - `high[:N]`: the time-sharing class at nice -N (default 10; needs CAP_SYS_NICE, else normal):
   a large share of the CPU against other programs without preempting the realtime chain (the
-  SITL world's default when the chain is not realtime; with a realtime chain SITL runs the
-  world at `realtime:5`, below the chain: it stands in for hardware, so nothing outside the
-  chain may starve it, and it must not delay the chain either).
+  SITL world's default; a world file may ask for `realtime:N` below the chain instead: it
+  stands in for hardware, so nothing outside the chain may starve it, and it must not delay
+  the chain either).
 - `normal`: the default time-sharing class.
 - `background[:N]`: nice N (default 10): runs when nothing else wants the CPU (the logger;
   its writer batches, so a late wake-up costs nothing).

@@ -118,7 +118,7 @@ class SimService(ServiceBase):
             why = ur_ports_busy(kw["host"])
             if why:
                 raise RuntimeError(f"cannot start the UR emulator of {svc.robot_id}: {why}")
-            emu = EmulatorProcess(**kw, nice=-5).start()
+            emu = EmulatorProcess(**kw, nice=-15).start()
             self.emulators[svc.robot_id] = emu
             self.log.info("UR controller emulator for %s on %s (%s, base %s)", svc.robot_id,
                           kw["host"], kw["model"], kw["base_position"])

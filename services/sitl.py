@@ -32,14 +32,11 @@ from pathlib import Path
 from typing import Any
 
 from planner.settings import SETTINGS  # noqa: F401 - re-exported: the settings SITL runs
+from services.sched import PriorityError, parse_priority
 
 ROOT = Path(__file__).resolve().parent.parent
 WORLD_DIR = ROOT / "sim" / "worlds"
 ADDED = ("router", "sim")  # the services SITL adds: the site router and the world
-# the world's SCHED_FIFO level when the chain runs realtime (at 10): the chain preempts it, and
-# nothing outside the chain starves it (in the time-sharing class, even at nice -10, a busy
-# neighbour and the chain's bursts together kept it off the CPU for a second)
-WORLD_RT_LEVEL = 5
 
 
 def field_dir() -> Path:
@@ -123,6 +120,23 @@ def _set(raw: dict[str, Any], key: str, value: Any, subs: list[Substitution], wh
     subs.append(Substitution(key, copy.deepcopy(was), copy.deepcopy(value), why))
 
 
+def _below_chain(prio: str, services: dict[str, Any]) -> str:
+    """The world's `priority` from its world file, refused unless the whole realtime chain
+    preempts it (a world at the chain's level would delay it)."""
+    try:
+        p = parse_priority(prio, "sim")
+    except PriorityError as e:
+        raise SitlError(f"world.priority: {e}") from None
+    if p.policy == "realtime":
+        chain = [parse_priority(str(s.get("priority", "")), str(s.get("kind", ""))).level
+                 for s in services.values()
+                 if str(s.get("priority", "")).startswith("realtime")]
+        if chain and p.level >= min(chain):
+            raise SitlError(f"world.priority {prio}: must be below the realtime chain's "
+                            f"level {min(chain)}")
+    return str(p)
+
+
 def sitl_deployment(field: dict[str, Any], world: dict[str, Any], ports: Callable[[str], int],
                     robot_type: str | None = None) -> tuple[dict[str, Any], list[Substitution]]:
     """The SITL deployment of a field deployment (parsed TOML), with the world file's
@@ -185,9 +199,11 @@ def sitl_deployment(field: dict[str, Any], world: dict[str, Any], ports: Callabl
             _set(out, f"services.{name}.params.options",
                  {"host": "127.0.0.1", "port": ports("tcp")}, subs,
                  "the world's IMU node on loopback")
-    sim = {"kind": "sim", "backend": "dae", "params": copy.deepcopy(wp)}
-    if realtime:  # below the chain, above every other program: hardware is never starved
-        sim["priority"] = f"realtime:{WORLD_RT_LEVEL}"
+    params = copy.deepcopy(wp)
+    prio = params.pop("priority", None)
+    sim = {"kind": "sim", "backend": "dae", "params": params}
+    if realtime and prio:  # the world file's class for it: below the chain (checked)
+        sim["priority"] = _below_chain(str(prio), services)
     _set(out, "services.sim", sim, subs, "the world: the 3D DAE and the device emulators")
     # the router and the world first: the launcher starts services in file order
     out["services"] = {k: services[k] for k in (*ADDED, *[n for n in services

@@ -15,18 +15,12 @@ import numpy as np
 
 
 def _serve(conn: Any, kwargs: dict[str, Any]) -> None:
-    import os
 
     from sim.ur_emulator.controller import URControllerEmulator
 
-    nice = int(kwargs.pop("nice", 0))
-    if nice:
-        # it stands in for a hard real-time controller: ur_rtde reconnects (and restarts its
-        # script) after ~40 ms without data, so on a loaded machine it may run a little ahead
-        try:
-            os.nice(nice)
-        except OSError:
-            pass
+    nice = kwargs.pop("nice", None)
+    if nice is not None:
+        _time_sharing(int(nice))
 
     try:
         emu = URControllerEmulator(**kwargs).start()
@@ -53,6 +47,24 @@ def _serve(conn: Any, kwargs: dict[str, Any]) -> None:
                 conn.send(("error", f"{type(e).__name__}: {e}"))
     finally:
         emu.stop()
+
+
+def _time_sharing(nice: int) -> None:
+    """This process in the time-sharing class at `nice` (absolute), whatever it inherited.
+
+    It stands in for a hard real-time controller on its own machine: ur_rtde reconnects (and
+    restarts its script) after ~40 ms without data, so on a loaded machine it gets a large
+    share. But not the realtime class of a world that runs there: tasks at one SCHED_FIFO level
+    do not share a core, and two controllers ticking at 500 Hz kept the world itself off the
+    CPU for seconds."""
+    import os
+
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError:  # no CAP_SYS_NICE: it keeps what it inherited
+        pass
 
 
 def _get(emu: Any, name: str) -> Any:

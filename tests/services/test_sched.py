@@ -101,8 +101,8 @@ def test_the_deployments_put_the_latency_chain_first_and_the_world_outside_it(se
                                                                                tmp_path) -> None:
     """The field file asks for realtime on the whole chain (sensor bridge, estimator, planner,
     robots); its SITL keeps that, runs the embedded router in the same class and the world
-    (the emulators) below it in the same class, so the chain preempts the world and nothing
-    else starves it."""
+    (the emulators) outside it: below it in the same class as its world file says, or at a
+    high share of the time-sharing class."""
     from cli.commands.sitl import sitl_config
 
     p = tmp_path / "sitl.toml"
@@ -112,11 +112,13 @@ def test_the_deployments_put_the_latency_chain_first_and_the_world_outside_it(se
     for s in dep.services.values():
         by_kind.setdefault(s.kind, set()).add(s.priority.policy)
     assert by_kind["logger"] == {"background"}
-    assert by_kind["sim"] == {"realtime"}
     world = next(s.priority for s in dep.services.values() if s.kind == "sim")
     chain = {s.priority.level for s in dep.services.values() if s.kind != "sim"
              and s.priority.policy == "realtime"}
-    assert world.level < min(chain), (world, chain)
+    if "quad" in setting:  # the PX4 worlds: SCHED_FIFO, below the chain
+        assert world.policy == "realtime" and world.level < min(chain), (world, chain)
+    else:  # the UR worlds: a large time-sharing share (docs/services.md)
+        assert world.policy == "high", world
     for kind in ("router", "estimator", "planner", "robot"):
         assert by_kind[kind] == {"realtime"}, kind
     assert by_kind.get("imu", {"realtime"}) == {"realtime"}

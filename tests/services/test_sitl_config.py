@@ -87,3 +87,21 @@ def test_a_field_file_that_runs_a_world_is_refused():
     field["services"]["sim"] = {"kind": "sim"}
     with pytest.raises(ValueError, match="already has a service 'sim'"):
         sitl_deployment(field, load_toml(world_file("single-arm-caging"), "w"), FreePorts())
+
+
+@pytest.mark.parametrize("prio, ok", [("realtime:5", True), ("realtime:10", False),
+                                      ("realtime:50", False), ("high:5", True),
+                                      ("fast", False)])
+def test_the_world_runs_below_the_realtime_chain(prio, ok):
+    """The world file names its scheduling; at or above the chain's FIFO level it would delay
+    the chain, and SITL refuses it."""
+    world = load_toml(world_file("dual-quad-cable"), "w")
+    world["world"]["priority"] = prio
+    field = load_toml(field_file("dual-quad-cable"), "field file")
+    if not ok:
+        with pytest.raises(ValueError, match="world.priority"):
+            sitl_deployment(field, world, FreePorts())
+        return
+    out, _ = sitl_deployment(field, world, FreePorts())
+    assert out["services"]["sim"]["priority"] == prio
+    assert "priority" not in out["services"]["sim"]["params"]
