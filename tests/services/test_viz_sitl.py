@@ -60,6 +60,8 @@ def test_live_a_foxglove_client_watches_the_flagship_walk_and_aborts_it(tmp_path
     rep = run_sitl("dual-quad-cable", None, 40.0, tmp_path, live_port=port)
     t.join(30.0)
     assert "error" not in seen, seen.get("error")
+    print(f"live: scene {seen.get('scene_hz')} Hz, object state {seen.get('state_hz')} Hz, "
+          f"ABORT seen {seen.get('abort_seen_s')} s after the call")  # shown with -s
     assert rep["live"] == url
     assert seen.get("phase_before") == "WALK", (seen, rep["outcome_reason"])
     rate = VizParams().rate_hz  # the added server's configured rate
