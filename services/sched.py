@@ -12,8 +12,9 @@ A service's `priority` (deployment file, per service) is one of
   stands in for hardware, so nothing outside the chain may starve it, and it must not delay
   the chain either).
 - `normal`: the default time-sharing class.
-- `background[:N]`: nice N (default 10): runs when nothing else wants the CPU (the logger;
-  its writer batches, so a late wake-up costs nothing).
+- `background[:N]`: nice N (default 10): runs when nothing else wants the CPU (the logger:
+  its writer batches, so a late wake-up costs nothing; the live server: a late frame is a
+  dropped frame).
 The policy is applied before the zenoh session opens, so zenoh's threads inherit it.
 """
 
@@ -22,7 +23,9 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-DEFAULT_BY_KIND = {"logger": "background", "sim": "high"}
+DEFAULT_BY_KIND = {"logger": "background", "sim": "high", "viz": "background"}
+# kinds that must never compete with the chain: only normal or background
+OUT_OF_CHAIN = ("viz",)
 
 
 class PriorityError(ValueError):
@@ -45,6 +48,9 @@ def parse_priority(text: str, kind: str = "") -> Priority:
     if name not in ("realtime", "high", "normal", "background"):
         raise PriorityError(f"'{text}' is not realtime[:1-99], high[:1-20], normal or "
                             "background[:1-19]")
+    if kind in OUT_OF_CHAIN and name in ("realtime", "high"):
+        raise PriorityError(f"'{text}': a {kind} service runs out of the realtime chain "
+                            "(normal or background[:1-19])")
     if name == "normal":
         if arg:
             raise PriorityError(f"'{text}': normal takes no level")
