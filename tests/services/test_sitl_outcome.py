@@ -4,7 +4,6 @@ gets ready run with sim robots (short); a vehicle that lands mid-walk flies PX4 
 
 from __future__ import annotations
 
-import argparse
 import json
 import threading
 import tomllib
@@ -15,6 +14,7 @@ import tomli_w
 
 from cli.commands import sitl
 from cli.commands.sitl import config_for, run_sitl
+from cli.main import build_parser
 
 
 def _run_cli(monkeypatch, capsys, setting: str, robot_type: str, duration: float, out: Path,
@@ -30,11 +30,10 @@ def _run_cli(monkeypatch, capsys, setting: str, robot_type: str, duration: float
         return real(*a, **kw, **{k: v for k, v in faults.items() if k != "progress_cb"})
 
     monkeypatch.setattr(sitl, "run_sitl", with_faults)
-    config = setting if setting.endswith(".toml") else None
-    args = argparse.Namespace(setting=None if config else setting, config=config,
-                              robot_type=robot_type, estimator="as-configured", world=None,
-                              print_config=False, duration=duration, out=str(out),
-                              verbose=False, json=True)
+    which = ["--config", setting] if setting.endswith(".toml") else ["--setting", setting]
+    args = build_parser().parse_args(["sitl", *which, "--robot-type", robot_type,
+                                      "--duration", str(duration), "--out", str(out),
+                                      "--json"])  # the arguments as the CLI parses them
     rc = sitl.run(args)
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     return rc, err[-1] if err else "", json.loads((out / "report.json").read_text())
@@ -42,7 +41,9 @@ def _run_cli(monkeypatch, capsys, setting: str, robot_type: str, duration: float
 
 @pytest.mark.sitl
 def test_planner_killed_mid_walk_exits_1_and_says_why(tmp_path, monkeypatch, capsys) -> None:
-    rc, line, rep = _run_cli(monkeypatch, capsys, "single-arm-caging", "sim", 20.0, tmp_path,
+    # killed 8 WALK steps in; 10 s left for the restarted planner to come up (~4 s) and say
+    # it restarted in its health
+    rc, line, rep = _run_cli(monkeypatch, capsys, "single-arm-caging", "sim", 26.0, tmp_path,
                              kill=[(16.0, "planner")])
     assert rc == 1
     assert rep["outcome"] == "aborted", rep["outcome_reason"]
