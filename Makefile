@@ -41,7 +41,7 @@ sitl: $(STAMP)
 # Two runs: everything but the real-time SITL on two workers, then the SITL walk alone (it runs
 # the services in real time and must not share the cores with other tests).
 test: $(STAMP) $(TOOLS)
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not slow and not sitl"
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not slow and not sitl" --durations=10
 	$(BIN)/python -m pytest -q -m "sitl and not slow"
 
 # bench_*.py: a script's folder is first on Python's path, so no bench may be named like a

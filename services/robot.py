@@ -27,6 +27,7 @@ air, battery, link, watchdog) go into RobotStateMsg.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import threading
 import time
@@ -117,6 +118,8 @@ class RobotService(ServiceBase):
                 self._call(self.robot.connect(), timeout=60.0)
                 break
             except (RobotError, TimeoutError) as e:
+                with contextlib.suppress(Exception):  # a failed attempt releases its driver
+                    self._call(self.robot.close(), timeout=10.0)
                 if time.monotonic() > t_end:
                     raise
                 self.log.info("controller not reachable yet (%s); retrying", e)

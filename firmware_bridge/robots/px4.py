@@ -163,6 +163,16 @@ class Px4Robot(Robot):
 
     # ---- connection ----------------------------------------------------------------------
     async def connect(self) -> None:
+        """Reach the vehicle, start the telemetry pumps, set the parameters. A connect that
+        fails releases what it made (a MAVSDK instance left to the garbage collector can abort
+        the process wherever the collection runs)."""
+        try:
+            await self._connect()
+        except BaseException:
+            await self.close()
+            raise
+
+    async def _connect(self) -> None:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.mocap import MocapAsync

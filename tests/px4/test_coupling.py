@@ -162,10 +162,13 @@ def test_a_taut_cable_raises_the_thrust_to_the_papers_26_percent(make_emulator, 
             loaded, err = await thrust_over(3.0)
             return hover, loaded, err, float(load._tension[0])
         finally:
-            await robot.finish(wait=True)
-            feed.cancel()
-            coupling.cancel()
-            await robot.close()
+            load.hooked = [False, False]  # released before landing, as the gait's SLACKEN does
+            try:
+                await robot.finish(wait=True)
+            finally:
+                feed.cancel()
+                coupling.cancel()
+                await robot.close()
 
     hover, loaded, err, tension = arun(main(), 90.0)
     assert hover == pytest.approx(20.0, abs=0.7)

@@ -29,7 +29,9 @@ async def connect(port: int) -> tuple[Any, Any, dict[str, Any]]:
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
     system = await sdk.first_autopilot(10.0)
-    assert system is not None, "MAVSDK did not discover the emulated autopilot"
+    if system is None:
+        sdk.destroy()
+        pytest.fail("MAVSDK did not discover the emulated autopilot")
     plugins = {"action": ActionAsync(system), "telemetry": TelemetryAsync(system),
                "offboard": OffboardAsync(system), "param": ParamAsync(system)}
     return sdk, system, plugins
