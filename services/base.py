@@ -24,7 +24,7 @@ from typing import Any
 from services.bus import Bus, open_session
 from services.config import Deployment, Service
 from services.messages import HealthMsg, Keys
-from services.sched import apply_priority, parse_priority
+from services.sched import RT_SHARE_MAX, apply_priority, guard_realtime, parse_priority
 
 log = logging.getLogger("rockwalk.service")
 
@@ -162,6 +162,14 @@ class ServiceBase:
             self.log.warning("kernel(s) compiled or loaded after ready (the warm-up misses "
                              "them): %s", ", ".join(late))
 
+    def _on_spin(self, why: str, demoted: int) -> None:
+        """A spin guard fired (services/sched.py): this process held a core at realtime."""
+        self.count("realtime_spins")
+        if demoted:
+            self.sched = f"normal (demoted from realtime: {why})"
+            self.log.warning("realtime spin: %s; %d thread(s) moved to the time-sharing class "
+                             "so the machine keeps running (a bug to report)", why, demoted)
+
     # --- lifecycle ---------------------------------------------------------------------------
     def run(self) -> int:
         # zenoh's callback threads need the GIL to enqueue: a short switch interval keeps a
@@ -189,6 +197,11 @@ class ServiceBase:
             self.log.info("ready (%s, pid %d, scheduling %s)", self.svc.backend or
                           self.svc.robot_type or self.kind, os.getpid(), self.sched)
             self.publish_health()
+            # armed once ready: a setup that computes for a second at realtime is no spin
+            if self.sched.startswith("realtime") and \
+                    threading.current_thread() is threading.main_thread():
+                guard_realtime(self._on_spin,
+                               share_max=None if self.kind == "sim" else RT_SHARE_MAX)
             self._loop()
         finally:
             self.state = "stopping"

@@ -16,16 +16,36 @@ A service's `priority` (deployment file, per service) is one of
   its writer batches, so a late wake-up costs nothing; the live server: a late frame is a
   dropped frame).
 The policy is applied before the zenoh session opens, so zenoh's threads inherit it.
+
+A realtime service is also guarded against spinning (a driver's busy wait, a loop gone
+wrong), which would hold a core against everything outside the chain: on a 2-core host the
+world, the launcher and the logger. Two ways to see it, either of which drops every thread of
+the process to the time-sharing class, said and counted:
+- a thread that runs `RT_SPIN_S` of CPU without blocking gets SIGXCPU (RLIMIT_RTTIME; native
+  code that never sleeps). If even the handler cannot run, the kernel kills the process at
+  `RT_SPIN_KILL_S` and the launcher restarts it;
+- the process using more than `RT_SHARE_MAX` of a core over `RT_SHARE_WINDOW_S` (a Python
+  loop, which yields the GIL and so blocks now and then). A service of the chain uses a few
+  tens of percent; the world is exempt (stepping the DAE is its job).
 """
 
 from __future__ import annotations
 
 import os
+import resource
+import signal
+import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 DEFAULT_BY_KIND = {"logger": "background", "sim": "high", "viz": "background"}
 # kinds that must never compete with the chain: only normal or background
 OUT_OF_CHAIN = ("viz",)
+RT_SPIN_S = 1.0  # CPU without blocking after which a realtime thread counts as spinning
+RT_SPIN_KILL_S = 10.0  # the kernel's SIGKILL when the demotion itself could not run
+RT_SHARE_MAX = 0.9  # of one core, sustained over RT_SHARE_WINDOW_S
+RT_SHARE_WINDOW_S = 5.0
 
 
 class PriorityError(ValueError):
@@ -86,3 +106,54 @@ def apply_priority(p: Priority) -> str:
             return (f"normal (high refused: {e.strerror or e}; run as root or add "
                     "CAP_SYS_NICE)")
     return "normal"
+
+
+def demote_all_threads() -> int:
+    """Every thread of this process to the time-sharing class (nice unchanged); how many were
+    realtime."""
+    n = 0
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            if os.sched_getscheduler(int(tid)) in (os.SCHED_FIFO, os.SCHED_RR):
+                os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+                n += 1
+        except (ProcessLookupError, PermissionError, OSError):
+            pass  # a thread that ended meanwhile
+    return n
+
+
+def guard_realtime(on_spin: Callable[[str, int], None], spin_s: float = RT_SPIN_S,
+                   kill_s: float = RT_SPIN_KILL_S, share_max: float | None = RT_SHARE_MAX,
+                   window_s: float = RT_SHARE_WINDOW_S) -> str:
+    """Arm the spin guards of a realtime process (see the module's docstring); call it from
+    the main thread. `on_spin(why, n)` is called after n threads were demoted; `share_max`
+    None leaves the CPU-share guard off. Returns what is in effect."""
+    def handler(signum: int, frame: object) -> None:
+        on_spin(f"a thread ran {spin_s:g} s without blocking", demote_all_threads())
+
+    time.sleep(0.001)  # a blocking wait resets this thread's count of realtime CPU
+    try:
+        signal.signal(signal.SIGXCPU, handler)
+        resource.setrlimit(resource.RLIMIT_RTTIME, (int(spin_s * 1e6), int(kill_s * 1e6)))
+    except (ValueError, OSError) as e:  # not the main thread, or the hard limit is lower
+        return f"no spin guard ({e})"
+    if share_max is None:
+        return f"spin guard {spin_s:g} s"
+    threading.Thread(target=_watch_share, args=(on_spin, share_max, window_s), daemon=True,
+                     name="rt-share-guard").start()
+    return f"spin guards {spin_s:g} s, {share_max:.0%} of a core over {window_s:g} s"
+
+
+def _watch_share(on_spin: Callable[[str, int], None], share_max: float,
+                 window_s: float) -> None:
+    step = window_s / 5
+    samples = [(time.monotonic(), time.process_time())]
+    while True:
+        time.sleep(step)
+        samples.append((time.monotonic(), time.process_time()))
+        samples = samples[-6:]
+        (t0, c0), (t1, c1) = samples[0], samples[-1]
+        if t1 - t0 >= window_s * 0.99 and (c1 - c0) / (t1 - t0) > share_max:
+            on_spin(f"the process used {(c1 - c0) / (t1 - t0):.0%} of a core for "
+                    f"{t1 - t0:.0f} s", demote_all_threads())
+            return

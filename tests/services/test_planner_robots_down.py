@@ -62,7 +62,8 @@ def planner(tmp_path, router):
     svc.bus = Bus(open_session(BusConfig(mode="client", connect=[router])), "planner")
     svc.setup()
     svc.feed = lambda: _feed(svc, dep)
-    svc.feed()
+    svc.feed()  # the first state makes the gait (seconds on a loaded machine: then it is stale)
+    svc.feed()  # a fresh one, as the estimator's next sample would be
     assert svc.gait is not None and svc.gait.phase == "IDLE"
     yield svc
     svc.bus.close()

@@ -123,3 +123,64 @@ def test_the_deployments_put_the_latency_chain_first_and_the_world_outside_it(se
         assert by_kind[kind] == {"realtime"}, kind
     assert by_kind.get("imu", {"realtime"}) == {"realtime"}
     assert by_kind.get("mocap", {"realtime"}) == {"realtime"}
+
+
+SPIN_CHILD = """
+    import os, threading, time
+    import numba
+    from services.sched import Priority, apply_priority, guard_realtime
+
+    @numba.njit(nogil=True, cache=False)
+    def native_spin(n):  # no GIL, no system call: what RLIMIT_RTTIME sees as spinning
+        x = 88172645463325252
+        for _ in range(n):
+            x ^= (x << 13) & 0xFFFFFFFFFFFF
+            x ^= x >> 7
+        return x
+
+    def python_spin(t_end):  # yields the GIL every switch interval: blocks now and then
+        while time.monotonic() < t_end and not demoted:
+            sum(range(200))
+
+    native_spin(10)  # compiled before the realtime class
+    got = apply_priority(Priority("realtime", 1))
+    print(got)
+    if got.startswith("realtime"):
+        demoted = []
+        print(guard_realtime(lambda why, n: demoted.append((why, n)), spin_s=0.3, kill_s=8.0,
+                             share_max=SHARE, window_s=1.0))
+        t0 = time.monotonic()
+        policy = []
+        def spin():
+            policy.append(os.sched_getscheduler(0))
+            native_spin(NATIVE) if NATIVE else python_spin(t0 + 4.0)
+            policy.append(os.sched_getscheduler(0))
+        th = threading.Thread(target=spin)
+        th.start()
+        while th.is_alive():
+            th.join(0.05)  # the main thread blocks: only the spinner counts
+        print(len(demoted) == 1 and demoted[0][1] >= 1, policy == [os.SCHED_FIFO, os.SCHED_OTHER])
+        print(demoted[0][0] if demoted else "")
+        print(round(time.monotonic() - t0, 2))
+"""
+
+
+@pytest.mark.parametrize(("native", "share", "why"), [
+    (3_000_000_000, "None", "a thread ran 0.3 s without blocking"),
+    (0, "0.5", "of a core for 1 s"),
+])
+def test_a_spinning_realtime_thread_is_demoted_and_the_process_keeps_running(
+        native: int, share: str, why: str) -> None:
+    """The spin guards: native code spinning at SCHED_FIFO without blocking (RLIMIT_RTTIME's
+    SIGXCPU), and a Python loop holding a core (the CPU-share watch), each get the whole
+    process moved to the time-sharing class, and nothing dies."""
+    code = textwrap.dedent(SPIN_CHILD).replace("NATIVE", str(native)).replace("SHARE", share)
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60, check=True).stdout.strip().splitlines()
+    if not out[0].startswith("realtime"):
+        pytest.skip(f"realtime refused here: {out[0]}")
+    assert out[1].startswith("spin guard")
+    assert out[2] == "True True", out
+    assert why in out[3]
+    if not native:
+        assert float(out[4]) < 3.9  # the demotion, not its own 4 s, ended the Python loop
