@@ -35,7 +35,12 @@ joint target never moves faster than `servo_speed_frac` of a joint's speed limit
 rate by more than `servo_accel`: after a stall of the stream it ramps instead of jumping.
 
 ur_rtde calls block (their constructors even hold the GIL while connecting): one-shot calls
-run in a thread executor, the servo stream and the supervisor in their own threads.
+run in a thread executor, the servo stream and the supervisor in their own threads. Every call
+that waits for the controller's acknowledgement (moveL, servoStop, stopScript, a script
+re-upload, the constructors) runs out of the realtime class (firmware_bridge/threads.py):
+ur_rtde polls for the answer in a busy loop, and at SCHED_FIFO two arms stopping at once held
+both cores of a 2-core host against their own emulated controllers. Only servoJ/servoL (which
+do not wait) and ur_rtde's receive pumps keep the service's class.
 
 Reconnection never calls into an interface that is being torn down (ur_rtde 1.6.5 crashed in
 its native thread when a servo command met its own reconnect): the supervisor parks the servo
@@ -70,6 +75,7 @@ from firmware_bridge.robot import (
     register,
 )
 from firmware_bridge.robots.acceleration import VelocityDifferentiator
+from firmware_bridge.threads import current_class, keep_class_of_new_threads, time_sharing
 
 log = logging.getLogger("rockwalk.robot.ur")
 
@@ -208,6 +214,7 @@ class URRobot(Robot):
         self.max_recoveries = int(c.get("max_recoveries", 3))
         self.unlock_timeout_s = float(c.get("unlock_timeout_s", 15.0))
         self.dashboard = Dashboard(self.host, int(c.get("dashboard_port", 29999)))
+        self._pump_class = current_class()  # the service's class, for ur_rtde's data pumps
         self.workspace = K.Workspace(
             self.model,
             margin=float(c.get("reach_margin", 0.05)),
@@ -256,18 +263,27 @@ class URRobot(Robot):
         log.info("[%s] %s", self.robot_id, msg)
 
     async def _blocking(self, fn: Any, *args: Any) -> Any:
-        return await asyncio.get_running_loop().run_in_executor(None, fn, *args)
+        """fn(*args) on an executor thread, out of the realtime class (firmware_bridge.threads:
+        ur_rtde waits for the controller's acknowledgement in a busy loop)."""
+        def call() -> Any:
+            with time_sharing():
+                return fn(*args)
+
+        return await asyncio.get_running_loop().run_in_executor(None, call)
 
     def _open(self) -> None:
         import rtde_control
         import rtde_receive
 
-        r = rtde_receive.RTDEReceiveInterface(self.host)
-        try:
-            c = rtde_control.RTDEControlInterface(self.host)
-        except RuntimeError:
-            self._drop(None, r)
-            raise
+        # built out of the realtime class (the constructors wait for the script in a busy
+        # loop); ur_rtde's receive pumps started meanwhile get the service's class back
+        with time_sharing(), keep_class_of_new_threads(*self._pump_class):
+            r = rtde_receive.RTDEReceiveInterface(self.host)
+            try:
+                c = rtde_control.RTDEControlInterface(self.host)
+            except RuntimeError:
+                self._drop(None, r)
+                raise
         with self._r_lock, self._io_lock:
             self._r, self._c = r, c
         self._configure_program()
@@ -558,7 +574,7 @@ class URRobot(Robot):
         if self._c is None:
             return
         try:
-            with self._io_lock:
+            with self._io_lock, time_sharing():  # it waits for the controller's answer
                 if self._c is None:
                     return
                 self._c.servoStop()
@@ -729,7 +745,12 @@ class URRobot(Robot):
         return q_prev + v * step
 
     def _supervise(self) -> None:
-        """Watch safety, link and program; recover a protective stop, reconnect a lost link."""
+        """Watch safety, link and program; recover a protective stop, reconnect a lost link.
+        In the time-sharing class: its recoveries and reconnects wait on the controller."""
+        with time_sharing():
+            self._supervise_loop()
+
+    def _supervise_loop(self) -> None:
         last_try = 0.0
         last_loop = time.monotonic()
         while not self._stop.is_set():
