@@ -24,7 +24,13 @@ from typing import Any
 from services.bus import Bus, open_session
 from services.config import Deployment, Service
 from services.messages import HealthMsg, Keys
-from services.sched import RT_SHARE_MAX, apply_priority, guard_realtime, parse_priority
+from services.sched import (
+    RT_SHARE_MAX,
+    apply_priority,
+    guard_realtime,
+    parse_priority,
+    warm_up_priority,
+)
 
 log = logging.getLogger("rockwalk.service")
 
@@ -175,12 +181,15 @@ class ServiceBase:
         # zenoh's callback threads need the GIL to enqueue: a short switch interval keeps a
         # busy main thread from delaying them by the default 5 ms (the bus latency's p99)
         sys.setswitchinterval(0.0005)
-        # at normal priority and before the session: compiling on a cold cache takes tens of
-        # seconds of CPU, which must not starve the machine nor delay the bus
+        # in the time-sharing class and before the session: compiling on a cold cache takes
+        # tens of seconds of CPU, which must not starve the machine nor delay the bus; but
+        # not at nice 0 either when the service will be realtime (warm_up_priority)
+        prio = getattr(self.svc, "priority", None)  # a hand-built Service may lack it
+        prio = prio or parse_priority("", self.kind)
+        warm_up_priority(prio)
         self.run_warm_up()
         # before the session opens: zenoh's threads inherit the scheduling policy
-        prio = getattr(self.svc, "priority", None)  # a hand-built Service may lack it
-        self.sched = apply_priority(prio or parse_priority("", self.kind))
+        self.sched = apply_priority(prio)
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self.request_stop)
             signal.signal(signal.SIGINT, self.request_stop)

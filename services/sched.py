@@ -108,6 +108,19 @@ def apply_priority(p: Priority) -> str:
     return "normal"
 
 
+WARM_UP_NICE = 10  # a realtime or high service's warm-up: time-sharing at nice -10
+
+
+def warm_up_priority(p: Priority) -> str:
+    """The class a service's warm-up (loading or compiling its kernels) runs in: time-sharing,
+    so a cold cache's tens of seconds of compiling never preempt the chain, but for a service
+    that will be realtime or high at nice -WARM_UP_NICE: at nice 0 the planner's warm-up got
+    ~7 % of a core beside two emulated UR controllers (nice -15) and took a minute."""
+    if p.policy not in ("realtime", "high"):
+        return "normal"
+    return apply_priority(Priority("high", WARM_UP_NICE))
+
+
 def demote_all_threads() -> int:
     """Every thread of this process to the time-sharing class (nice unchanged); how many were
     realtime."""

@@ -86,6 +86,7 @@ class SimService(ServiceBase):
         self.emulators: dict[str, Any] = {}  # robot_id -> UR EmulatorProcess
         self._lock_file: Any = None
         self.t_wrench = 0.0
+        self._wrench_sum, self._wrench_n = np.zeros(3), 0
         self.t_ur_events = 0.0
         self._ur_events_seen: dict[str, int] = {}  # robot_id -> events already logged
         self.px4: dict[str, Any] = {}  # robot_id -> Px4Emulator (this process's threads)
@@ -124,14 +125,25 @@ class SimService(ServiceBase):
                           kw["host"], kw["model"], kw["base_position"])
 
     def _push_wrench(self, t: float) -> None:
-        """The object's force on each UR arm's TCP (world frame) to its emulator, 20 Hz."""
-        if not self.emulators or t < self.t_wrench:
+        """The object's force on each UR arm's TCP (world frame) to its emulator, 20 Hz: the
+        mean over the interval, as a force sensor reports it. One DAE step's value is not a
+        force an arm feels: C follows the robots' reported motion, and a velocity step in it
+        (a servo start) is an acceleration spike of ~100 m/s^2 for one step, 230 N in one
+        sample on a 1.8 kg object, which protective-stopped both arms; its impulse is kept."""
+        if not self.emulators:
             return
-        self.t_wrench = t + 0.05
         from planner.allocation import force_at_c
 
         w = self.world
-        f = np.asarray(force_at_c(w.obj, w.y[:5], w.y[5:], w.lam), float)
+        f = np.asarray(force_at_c(w.obj, w.y[:5], w.y[5:], w.lam_mean), float)
+        if np.all(np.isfinite(f)):
+            self._wrench_sum += f
+            self._wrench_n += 1
+        if t < self.t_wrench or not self._wrench_n:
+            return
+        self.t_wrench = t + 0.05
+        f = self._wrench_sum / self._wrench_n
+        self._wrench_sum, self._wrench_n = np.zeros(3), 0
         share = -f / len(self.robot_ids)  # the robots' force on the object, reversed
         for rid, emu in self.emulators.items():
             if rid in self.robot_ids and np.all(np.isfinite(share)):

@@ -91,6 +91,7 @@ class World:
         # along the motion the robots really made, not along the latest sample
         self.history: deque[Observation] = deque(maxlen=history)
         self.lam = np.zeros(4)
+        self.lam_mean = np.zeros(4)  # lam averaged over the last advance's steps
         self.fell = False
         self.steps = 0
         self.stats = np.zeros(dae.N_STATS)
@@ -221,6 +222,7 @@ class World:
             return n
         self.y = y
         self.lam = lam[-1]
+        self.lam_mean = lam.mean(axis=0)
         self.stats = stats
         return n
 

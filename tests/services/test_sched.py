@@ -184,3 +184,17 @@ def test_a_spinning_realtime_thread_is_demoted_and_the_process_keeps_running(
     assert why in out[3]
     if not native:
         assert float(out[4]) < 3.9  # the demotion, not its own 4 s, ended the Python loop
+
+
+def test_the_warm_up_of_a_realtime_service_runs_time_shared_at_high_niceness() -> None:
+    out = _in_child("""
+        import os
+        from services.sched import parse_priority, warm_up_priority
+        print(warm_up_priority(parse_priority("background:5")), os.getpriority(os.PRIO_PROCESS, 0))
+        got = warm_up_priority(parse_priority("realtime:20"))
+        print(got, os.sched_getscheduler(0) == os.SCHED_OTHER, os.getpriority(os.PRIO_PROCESS, 0))
+    """).splitlines()
+    assert out[0] == "normal 0"  # below normal only once it runs
+    if out[1].startswith("normal (high refused"):
+        pytest.skip(out[1])
+    assert out[1] == "high:10 True -10"

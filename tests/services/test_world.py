@@ -198,3 +198,38 @@ def test_a_cable_pair_puts_c_on_its_rods_at_the_objects_height():
     assert tr["rim_arc_m"] > 0.05
     assert max(err[20:]) < 2e-3   # on the rods (to the extrapolation between states)
     assert tr["slip_ratio"] == pytest.approx(1.0, abs=0.005)
+
+
+def test_the_arms_feel_the_mean_force_of_the_interval_and_its_impulse_is_kept() -> None:
+    """services/sim.py pushes each UR emulator the object's force on its TCP at 20 Hz: the
+    mean over the interval (as a force sensor reports it), not one DAE step's sample, so a
+    one-tick spike of the multipliers (a velocity step of C) is spread over 50 ms, its impulse
+    kept, instead of protective-stopping the arms at 230 N."""
+    from planner.allocation import force_at_c
+    from services.sim import SimService
+
+    w, c = _world()
+    w.set_robots(0.0, [c], [np.zeros(3)])
+    pushed: list[np.ndarray] = []
+
+    class Emulator:  # records what the world sends
+        def call(self, method: str, force: np.ndarray) -> None:
+            assert method == "set_tcp_wrench_world"
+            pushed.append(np.array(force))
+
+    svc = SimService.__new__(SimService)
+    svc.world, svc.robot_ids, svc.emulators = w, ["arm0", "arm1"], {"arm0": Emulator()}
+    svc.t_wrench, svc._wrench_sum, svc._wrench_n = 0.0, np.zeros(3), 0
+    svc.extra_counters = {}
+    lam_rest = w.lam_mean.copy()
+    forces = []
+    for k in range(11):  # ticks of 5 ms: a push at 0 s, then one at 50 ms
+        w.lam_mean = lam_rest + (np.array([0.0, 0.0, 400.0, 0.0]) if k == 5 else 0.0)
+        forces.append(force_at_c(w.obj, w.y[:5], w.y[5:], w.lam_mean))
+        svc._push_wrench(0.005 * k)
+    assert len(pushed) == 2
+    spike = np.linalg.norm(forces[5]) / 2  # what one sample would have put on each arm
+    assert spike > 150.0  # above the UR's default force limit
+    mean = -np.mean(forces[1:11], axis=0) / 2
+    np.testing.assert_allclose(pushed[1], mean, atol=1e-9)
+    assert np.linalg.norm(pushed[1]) < spike / 5  # spread over the interval
