@@ -44,7 +44,7 @@ DEFAULT_BY_KIND = {"logger": "background", "sim": "high", "viz": "background"}
 OUT_OF_CHAIN = ("viz",)
 RT_SPIN_S = 1.0  # CPU without blocking after which a realtime thread counts as spinning
 RT_SPIN_KILL_S = 10.0  # the kernel's SIGKILL when the demotion itself could not run
-RT_SHARE_MAX = 0.9  # of one core, sustained over RT_SHARE_WINDOW_S
+RT_SHARE_MAX = 0.7  # of one core, sustained over RT_SHARE_WINDOW_S
 RT_SHARE_WINDOW_S = 5.0
 
 

@@ -619,10 +619,13 @@ class URRobot(Robot):
                     step = min(max(now - t_sent, period), 0.05) if t_sent > 0 else period
                     t_sent = now
                     self._stream_one(c, sp, min(now - t_sp, self.extrapolate_max_s), step, gen)
-            elif c is not None and self._link_ok and self.watchdog_hz > 0:
+            elif c is not None and self._link_ok and self.watchdog_hz > 0 and \
+                    self.mode in ("ready", "hold", "servo"):
+                # not in a protective stop or a recovery: with no script to answer, ur_rtde's
+                # kick waits for it in its busy loop (time-shared all the same)
                 try:
                     alive = self._link_alive(c)  # before _io_lock (lock order: r, then io)
-                    with self._io_lock:
+                    with self._io_lock, time_sharing():
                         if alive and c is self._c and not self._park:
                             c.kickWatchdog()
                 except RuntimeError:
