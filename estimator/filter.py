@@ -21,7 +21,9 @@ mocap pose of the object, and the position of C from the robot state (ties x_D, 
 nutation to the angles when mocap is absent). A late sample is put back in its place: the
 filter rewinds to the checkpoint before it and re-runs the later samples (`history` seconds
 are kept). Every innovation is gated by its Mahalanobis distance; bad input is counted in
-`counters` and never reaches the filter.
+`counters` and never reaches the filter. A run of `reinit_after` gated samples of one stream
+means the state, not the stream, is wrong: the mocap re-initialises it; without mocap a run of
+gated C (the only position) restarts the filter from the next IMU sample.
 
 filterpy's ExtendedKalmanFilter holds x and P and predicts the covariance; the update is the
 same Joseph-form equations compiled (`_kernels.gated_update`, 3-4x faster than filterpy's
@@ -216,6 +218,7 @@ class ObjectEstimator:
         self._future_rejects = 0
         self._gated_mocap_run = 0
         self._gated_quat_run = 0
+        self._gated_c_run = 0
         self._t_mocap_ok = -math.inf
         self._seq = 0
         self._t_state = -math.inf
@@ -555,6 +558,15 @@ class ObjectEstimator:
             ok = self._update(y, H, self._R_c[:n, :n], "control_point", first)
             if first:
                 self._count("control_point")
+                self._gated_c_run = 0 if ok else self._gated_c_run + 1
+                if (self._gated_c_run >= self.cfg.reinit_after
+                        and item.t - self._t_mocap_ok > 0.5):
+                    # where the robots hold C disagrees with the state for good, and no mocap
+                    # holds the pose: C is the only position, so the state has diverged (it
+                    # would gate every C from now on); start again from the next IMU sample
+                    self._count("reinit_control_point")
+                    self._gated_c_run = 0
+                    raise _Diverged
         if ok:
             self._t_meas = item.t
 

@@ -35,6 +35,7 @@ class EstimatorService(ServiceBase):
         self.team = None
         self.robot_pos: dict[str, np.ndarray] = {}
         self.robot_t: dict[str, float] = {}
+        self.robot_vel: dict[str, np.ndarray] = {}
         self.t_c = -float("inf")  # the time of the last C pushed
         self.c_est: np.ndarray | None = None  # the last estimated C (the cables' hint)
         self.g_est: np.ndarray | None = None  # and contact point G
@@ -102,6 +103,7 @@ class EstimatorService(ServiceBase):
                 self._publish(msg.t_meas, key.removeprefix("rw/1/"), msg.t_pub)
         elif isinstance(msg, RobotStateMsg):
             self.robot_pos[msg.robot_id] = np.array(msg.position)
+            self.robot_vel[msg.robot_id] = np.array(msg.velocity)
             self.robot_t[msg.robot_id] = msg.t_meas
             ids = [r.id for r in self.team.robots]
             if all(i in self.robot_pos for i in ids):  # C from where the robots are
@@ -118,7 +120,11 @@ class EstimatorService(ServiceBase):
                 from planner.allocation import taut_about
                 from planner.cables import CableError
 
-                pos = [self.robot_pos[i] for i in ids]
+                # each robot back to t_c along its velocity: two arms' states are up to a
+                # period apart, 6 mm at a tilt's 0.6 m/s against C's 0.5 mm noise, and the
+                # filter gated nearly every C of a dual-arm walk
+                pos = [self.robot_pos[i] - self.robot_vel[i] * (self.robot_t[i] - t_c)
+                       for i in ids]
                 if (self.c_est is not None and self.t_last_in - self.t_object_mocap < 0.5
                         and not all(taut_about(self.team, pos, self.c_est))):
                     # the slack formation before pre-tension, a cable paid out or let go: taut
