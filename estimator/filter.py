@@ -22,8 +22,8 @@ nutation to the angles when mocap is absent). A late sample is put back in its p
 filter rewinds to the checkpoint before it and re-runs the later samples (`history` seconds
 are kept). Every innovation is gated by its Mahalanobis distance; bad input is counted in
 `counters` and never reaches the filter. A run of `reinit_after` gated samples of one stream
-means the state, not the stream, is wrong: the mocap re-initialises it; without mocap a run of
-gated C (the only position) restarts the filter from the next IMU sample.
+means the state, not the stream, is wrong: the mocap re-initialises it; without mocap, C (the
+only position) gated for `c_reinit_after_s` restarts the filter from the next IMU sample.
 
 filterpy's ExtendedKalmanFilter holds x and P and predicts the covariance; the update is the
 same Joseph-form equations compiled (`_kernels.gated_update`, 3-4x faster than filterpy's
@@ -99,6 +99,8 @@ class EstimatorConfig:
     quat_norm_tol: float = 0.02
     max_future: float = 1.0
     reinit_after: int = 25
+    # without mocap: every C gated for this long (s) means the state diverged: restart
+    c_reinit_after_s: float = 3.0
     stale_after: float = 0.3
     # a state is valid only once the position of D is known this well: an IMU-only start puts
     # D at `initial_xy` with 1 m of uncertainty, and a gait made from that state would command
@@ -218,7 +220,7 @@ class ObjectEstimator:
         self._future_rejects = 0
         self._gated_mocap_run = 0
         self._gated_quat_run = 0
-        self._gated_c_run = 0
+        self._c_gated_since: float | None = None  # the first C of the current gated run
         self._t_mocap_ok = -math.inf
         self._seq = 0
         self._t_state = -math.inf
@@ -558,14 +560,19 @@ class ObjectEstimator:
             ok = self._update(y, H, self._R_c[:n, :n], "control_point", first)
             if first:
                 self._count("control_point")
-                self._gated_c_run = 0 if ok else self._gated_c_run + 1
-                if (self._gated_c_run >= self.cfg.reinit_after
+                if ok:
+                    self._c_gated_since = None
+                elif self._c_gated_since is None:
+                    self._c_gated_since = item.t
+                elif (item.t - self._c_gated_since > self.cfg.c_reinit_after_s
                         and item.t - self._t_mocap_ok > 0.5):
-                    # where the robots hold C disagrees with the state for good, and no mocap
-                    # holds the pose: C is the only position, so the state has diverged (it
-                    # would gate every C from now on); start again from the next IMU sample
+                    # where the robots hold C has disagreed with the state for that long, and
+                    # no mocap holds the pose: C is the only position, so the state has
+                    # diverged (it would gate every C from now on); start again from the next
+                    # IMU sample. (Shorter runs of gated C are a state the IMU is still pulling
+                    # back: after a 0.8 s silence, over a second of it.)
                     self._count("reinit_control_point")
-                    self._gated_c_run = 0
+                    self._c_gated_since = None
                     raise _Diverged
         if ok:
             self._t_meas = item.t

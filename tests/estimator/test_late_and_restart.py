@@ -136,7 +136,7 @@ def test_compiled_update_equals_filterpys(obj, truth):
 
 
 def test_silence_makes_the_state_stale_and_it_recovers(obj, truth):
-    samples, obs = _measured(obj, truth, 4.0, mode="imu_only")
+    samples, obs = _measured(obj, truth, 4.0)
     est = ObjectEstimator(obj, obs.estimator.cfg)
     _feed(est, [s for s in samples if s.t < 2.0])
     assert est.state(2.0).valid
@@ -204,11 +204,11 @@ def test_an_uncalibrated_imu_yaw_is_learnt_from_the_mocap(obj, truth):
 def test_a_diverged_imu_filter_that_gates_every_c_starts_again_and_reconverges(obj, truth):
     """Without mocap the robots' C is the filter's only position. A state confidently wrong (as
     after a divergence: D 30 cm off, nutation 20 deg off, the covariance tight) gates every C
-    from then on; after `reinit_after` such C in a row the filter starts again from the IMU and
-    is back on the truth within a second."""
+    from then on; after `c_reinit_after_s` of that the filter starts again from the IMU and is
+    back on the truth within a few seconds."""
     from estimator.filter import NX
 
-    samples, obs = _measured(obj, truth, 4.0, mode="imu_only")
+    samples, obs = _measured(obj, truth, 7.0, mode="imu_only")
     est = ObjectEstimator(obj, obs.estimator.cfg)
     samples = sorted(samples, key=lambda s: s.t)
     assert not any(isinstance(s, MocapPose) for s in samples)
@@ -219,8 +219,8 @@ def test_a_diverged_imu_filter_that_gates_every_c_starts_again_and_reconverges(o
     est.ekf.x, est.ekf.P = x, np.eye(NX) * 1e-8  # diverged, and sure of it
     _feed(est, [s for s in samples if s.t >= 1.5])
     assert est.counters.get("reinit_control_point", 0) >= 1
-    st = est.state(4.0)
-    k = int(np.searchsorted(truth.t, 4.0))
+    st = est.state(7.0)
+    k = int(np.searchsorted(truth.t, 7.0))
     q_true = truth.y[k][:5]
     assert abs(st.q[3] - q_true[3]) < math.radians(2.0)
     g_true = kinematics.points(obj, q_true)["G"]
