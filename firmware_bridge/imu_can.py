@@ -4,7 +4,8 @@ and hands each one to `on_sample(ImuSample)`.
 
 It never stops on bad input. Every frame that is not usable is dropped and counted by reason
 (foreign_id, bad_length, crc, group_crc, incomplete, duplicate); sequence gaps count the missed
-samples; a sender reset (node clock going back or ST_BOOT reappearing) resynchronises; no
+samples; a sender reset (node clock going back or ST_BOOT reappearing, but for a late sample of
+the boot phase) resynchronises; no
 sample for `stale_after_s` marks the data stale (and a sample arriving `late_after_s` later
 than the best-case latency is counted late); error frames with the bus-off class mark
 bus-off until the controller restarts or frames flow again; an interface that raises or stays
@@ -223,7 +224,13 @@ class SampleAssembler:
             return False
         backwards = d_us >= 0x80000000
         boot_edge = boot and not self._last_boot
-        if backwards and not boot_edge and (0x100000000 - d_us) < 1_000_000:
+        back_us = 0x100000000 - d_us
+        # a late sample: < 1 s back, and its seq behind the last by as many periods (one of
+        # the node's first BOOT_SAMPLES, late, brings ST_BOOT back without any reset)
+        periods_back = round(back_us * 1e-6 * self.cfg.rate_hz)
+        late = backwards and back_us < 1_000_000 and (
+            abs(((self._last_seq - raw.seq) & 0xFF) - periods_back) <= 1)
+        if backwards and back_us < 1_000_000 and (late or not boot_edge):
             self.counters["out_of_order"] += 1    # < 1 s back and no new boot: not a reset
             return False
         if backwards or boot_edge:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 import can
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from firmware_bridge.can_codec import ImuCodec, RawSample, raw_from_si
@@ -39,6 +39,7 @@ op = st.one_of(
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(op, max_size=40))
+@example(ops=[("swap_samples", 15)])  # the last ST_BOOT sample late: no sender reset
 def test_no_crash_and_no_invented_sample(ops: list[tuple]) -> None:
     frames = list(FRAMES)
     for o in ops:
