@@ -488,8 +488,8 @@ def judge(r: dict[str, Any], expected_robots: list[str] | tuple[str, ...] = (),
     """The outcome of a run and its one-line reason, from its report (and, for `rockwalk sitl`,
     the robots its deployment has and why the run itself failed before the walk, if it did).
 
-    invalid: the SITL world broke its invariants (it slid, or its input jumped): nothing it
-    measured counts; walked: WALK steps with net progress along the commanded heading (or the
+    invalid: the SITL world broke its invariants (it slid, its input jumped, or its C left the
+    cables): nothing it measured counts; walked: WALK steps with net progress along the commanded heading (or the
     direction of travel), within SIDEWAYS_DEG of it, no abort, not fallen, every robot ended
     as it must;
     degraded: the same, but the WALK amplitude more than AMPLITUDE_SHORTFALL_DEG below the
@@ -532,7 +532,8 @@ def judge(r: dict[str, Any], expected_robots: list[str] | tuple[str, ...] = (),
     if world and not world.get("invariants_ok", True):
         return "invalid", line(
             f"invalid: the world broke its invariants (slip ratio {world['slip_ratio']:.3f}, "
-            f"constraint residual {1e3 * world['constraint_residual_max']:.2f} mm): no figure "
+            f"constraint residual {1e3 * world['constraint_residual_max']:.2f} mm, C up to "
+            f"{1e3 * world.get('cable_stretch_max_m', 0.0):.0f} mm beyond its cables): no figure "
             f"of this run counts; {steps} WALK steps")
     if r.get("fell"):
         return "fell", line(f"fell: the object fell after {steps} WALK steps", silence, stood,
@@ -645,7 +646,8 @@ def markdown(report: dict[str, Any], plots: list[str] | None = None) -> str:
                      f"point's path {w['contact_path_m']:.2f} m over the arc its rim rolled "
                      f"{w['rim_arc_m']:.2f} m), largest constraint residual "
                      f"{1e3 * w['constraint_residual_max']:.3f} mm, slide "
-                     f"{1e3 * w['slide_m']:.3f} mm: "
+                     f"{1e3 * w['slide_m']:.3f} mm, C at most "
+                     f"{1e3 * w.get('cable_stretch_max_m', 0.0):.1f} mm beyond a held cable: "
                      + ("they hold" if w["invariants_ok"] else "BROKEN"))
     est = r.get("estimator") or {}
     if est.get("samples"):

@@ -15,14 +15,16 @@ import numpy as np
 
 SLIP_TOLERANCE = 0.02          # |slip_ratio - 1| beyond this: the world slid
 RESIDUAL_TOLERANCE_M = 0.005   # a constraint residual beyond this: its input jumped
+STRETCH_TOLERANCE_M = 0.03     # C beyond a held cable's length by more: the world left the cables
 LEANING_DEG = 8.0              # the estimator is judged while the true nutation is this or more
 
 
 def world_invariants(truth: list[dict]) -> dict[str, Any] | None:
     """slip_ratio (the contact point's path on the floor over the arc its rim rolled, since the
-    world started), constraint_residual_max (m), velocity_residual_max (m/s), slide_m, and
-    whether they hold (`invariants_ok`); None without truth or from a world that predates
-    the invariants."""
+    world started), constraint_residual_max (m), velocity_residual_max (m/s), slide_m,
+    cable_stretch_max_m (the most the object's C was beyond a held cable's length; 0 without
+    cables), and whether they hold (`invariants_ok`); None without truth or from a world that
+    predates the invariants."""
     rows = [r for r in truth if "rim_arc_m" in r]
     if not rows:
         return None
@@ -32,11 +34,13 @@ def world_invariants(truth: list[dict]) -> dict[str, Any] | None:
     ratio = path / arc if arc > 0 else math.nan
     res_c = max(float(r.get("constraint_residual_max", 0.0)) for r in rows)
     res_v = max(float(r.get("velocity_residual_max", 0.0)) for r in rows)
+    stretch = max(float(r.get("cable_stretch_max_m", 0.0)) for r in rows)
     ok = (not math.isfinite(ratio) or abs(ratio - 1.0) <= SLIP_TOLERANCE) and (
-        res_c <= RESIDUAL_TOLERANCE_M)
+        res_c <= RESIDUAL_TOLERANCE_M) and stretch <= STRETCH_TOLERANCE_M
     return {"slip_ratio": ratio, "contact_path_m": path, "rim_arc_m": arc,
             "constraint_residual_max": res_c, "velocity_residual_max": res_v,
-            "slide_m": float(last.get("slide_m", 0.0)), "invariants_ok": bool(ok)}
+            "slide_m": float(last.get("slide_m", 0.0)), "cable_stretch_max_m": stretch,
+            "invariants_ok": bool(ok)}
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:

@@ -445,6 +445,17 @@ def locate_c(anchors: np.ndarray, lengths: np.ndarray, hint: np.ndarray,
     return c, [bool(dk >= lk - tol) for dk, lk in zip(dist, L, strict=True)]
 
 
+def stretch(anchors: np.ndarray, lengths: np.ndarray, c: np.ndarray) -> float:
+    """How far C is beyond the reach of its cables (m): the largest |C - p_k| - l_k. A cable
+    does not stretch, so a world whose C is more than its tolerance beyond a held cable has
+    left the physics; <= 0 while every cable is within its length (-inf without cables)."""
+    P = np.asarray(anchors, float).reshape(-1, 3)
+    L = np.asarray(lengths, float).reshape(-1)
+    if P.shape[0] == 0:
+        return -math.inf
+    return float(np.max(np.linalg.norm(P - np.asarray(c, float).reshape(1, 3), axis=1) - L))
+
+
 def _project_balls(P: np.ndarray, L: np.ndarray, h: np.ndarray) -> np.ndarray:
     from scipy.optimize import minimize
 

@@ -60,7 +60,8 @@ class SimTruthMsg(ObjectStateMsg):
     multipliers lam = (f_G^x, f_G^y, f_C^x, f_C^y), whether the object fell, and the world's
     rolling invariants since it started (sim.world.World.invariants): the contact point's path
     on the floor and the arc its rim rolled (m), the largest constraint residuals the
-    projection found (m, m/s) and the translation it made (slide, m)."""
+    projection found (m, m/s), the translation it made (slide, m), and with cables the most
+    the object's C was beyond a held cable's length (m)."""
 
     lam: Vec4 = msgspec.field(default_factory=lambda: [0.0] * 4)
     fell: bool = False
@@ -70,6 +71,7 @@ class SimTruthMsg(ObjectStateMsg):
     constraint_residual_max: float = 0.0
     velocity_residual_max: float = 0.0
     slide_m: float = 0.0
+    cable_stretch_max_m: float = 0.0
 
 
 class SetpointMsg(Msg):

@@ -414,6 +414,7 @@ class SimService(ServiceBase):
 
     def setup(self) -> None:
         from planner.allocation import c_from_robots
+        from planner.cables import stretch
         from services.layout import q_start, team
 
         self._start_ur()
@@ -430,13 +431,20 @@ class SimService(ServiceBase):
                                             taut=self.p.cables == "rigid", contact=g)[0],
                               float)
 
+        def stretch_of(positions: list[np.ndarray], c: np.ndarray) -> float:
+            """The cable invariant: how far C is beyond the held cables."""
+            if self.px4_load is not None:
+                return self.px4_load.stretch(positions, c)
+            return stretch(np.asarray(positions, float), tm.lengths, c)
+
         c_spin = self._c_spin(obj)
         if self.p.c_spin < 0:
             self.log.info("rolling resistance c_spin = %.4g N m s (loss %.3f per free step)",
                           c_spin, self.p.loss)
         self.world = World(obj, q_start(self.dep), c_of, dt=1.0 / self.p.rate_hz,
                            c_spin=c_spin, t0=time.monotonic(),
-                           fall_nutation=math.radians(self.p.fall_nutation_deg))
+                           fall_nutation=math.radians(self.p.fall_nutation_deg),
+                           cable_stretch=stretch_of if tm.cable else None)
         self._resume()
         self._start_px4(tm)
         self._start_sensors(obj)
@@ -521,7 +529,8 @@ class SimService(ServiceBase):
                 source="sim", lam=_l(tr["lam"]), fell=tr["fell"], c_robots=_l(tr["c_robots"]),
                 t_pub=time.monotonic(), contact_path_m=tr["contact_path_m"],
                 rim_arc_m=tr["rim_arc_m"], constraint_residual_max=tr["constraint_residual_max"],
-                velocity_residual_max=tr["velocity_residual_max"], slide_m=tr["slide_m"]))
+                velocity_residual_max=tr["velocity_residual_max"], slide_m=tr["slide_m"],
+                cable_stretch_max_m=tr["cable_stretch_max_m"]))
         if t >= self.t_next["persist"]:
             self.t_next["persist"] = t + 0.05
             self._persist()

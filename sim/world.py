@@ -15,7 +15,10 @@ is) decays over `blend_s` as a critically damped offset, so C's path and velocit
 continuous and the DAE sees the input a robot really makes, not the sampling of its state. What
 is left (a reference that jumps anyway) the DAE's projection absorbs by rolling, never by
 sliding; the world counts it: `truth()` reports the rolling invariants (the contact point's path
-on the floor against the arc its rim rolled, the largest constraint residual, any slide).
+on the floor against the arc its rim rolled, the largest constraint residual, any slide) and,
+given `cable_stretch`, the cable invariant: the most the object's C got beyond a held cable's
+length from its robot (the DAE takes C's horizontal motion only, so a robot that holds C at
+the wrong height would pull it out of reach unseen by the rolling invariants).
 
 Steps of `dt` (1 ms) with `dynamics.dae.rk4_run`. When the nutation passes `fall_nutation` the
 object has fallen: the world freezes and says so.
@@ -37,6 +40,8 @@ from dynamics.object import ObjectModel
 
 # (robots' attachment points, the object's C, its contact point G) -> C
 CFromRobots = Callable[[list[np.ndarray], np.ndarray, np.ndarray], np.ndarray]
+# (robots' attachment points, the object's C) -> how far C is beyond its held cables (m)
+CableStretch = Callable[[list[np.ndarray], np.ndarray], float]
 
 
 @dataclass(frozen=True)
@@ -73,7 +78,8 @@ class World:
     def __init__(self, obj: ObjectModel, q0: np.ndarray, c_from_robots: CFromRobots,
                  dt: float = 1e-3, c_spin: float = 0.0, t0: float = 0.0,
                  fall_nutation: float = math.radians(80.0), max_extrapolation: float = 0.1,
-                 phi_dot0: float = 0.0, history: int = 400, blend_s: float = 0.02) -> None:
+                 phi_dot0: float = 0.0, history: int = 400, blend_s: float = 0.02,
+                 cable_stretch: CableStretch | None = None) -> None:
         if not blend_s > 0:
             raise ValueError(f"blend_s must be > 0, got {blend_s}")
         self.obj = obj
@@ -96,6 +102,9 @@ class World:
         self.steps = 0
         self.stats = np.zeros(dae.N_STATS)
         self.c_robots = points(obj, self.y[:5])["C"]
+        self.cable_stretch = cable_stretch
+        self.stretch_max = 0.0  # the most the object's C was beyond a held cable (m)
+        self.stretch_checks = 0
 
     def set_robots(self, t: float, positions: Sequence[np.ndarray],
                    velocities: Sequence[np.ndarray],
@@ -115,6 +124,13 @@ class World:
                 [p + s * v + 0.5 * s * s * a for p, v, a in zip(pos, vel, acc, strict=True)],
                 pts["C"], pts["G"]), float)
 
+        if self.cable_stretch is not None and abs(self.t - t) <= self.max_extrapolation:
+            # the object's C now against where the robots are now: a held cable never
+            # lets it go farther than the cable's length
+            s = self.t - t
+            at_now = [p + s * v + 0.5 * s * s * a for p, v, a in zip(pos, vel, acc, strict=True)]
+            self.stretch_max = max(self.stretch_max, float(self.cable_stretch(at_now, pts["C"])))
+            self.stretch_checks += 1
         cm, c, cp = c_at(-eps), c_at(0.0), c_at(eps)
         v_obs = (cp - cm) / (2 * eps)
         a_obs = (cp - 2 * c + cm) / (eps * eps)
@@ -230,14 +246,17 @@ class World:
         """The rolling invariants so far: the contact point's path on the floor and the arc
         its rim rolled (m; equal while it rolls without slipping), their ratio, the largest
         constraint residual the projection found (C's position, m; the velocity rows, m/s) and
-        the translation it had to make (slide, m)."""
+        the translation it had to make (slide, m); with cables, the most the object's C was
+        beyond a held cable's length from its robot (cable_stretch_max_m; 0 while it never was,
+        or without cables)."""
         s = self.stats
         arc = float(s[dae.STAT_ARC])
         return {"contact_path_m": float(s[dae.STAT_PATH]), "rim_arc_m": arc,
                 "slip_ratio": float(s[dae.STAT_PATH]) / arc if arc > 0 else math.nan,
                 "constraint_residual_max": float(s[dae.STAT_RES_C]),
                 "velocity_residual_max": float(s[dae.STAT_RES_V]),
-                "slide_m": float(s[dae.STAT_SLIDE])}
+                "slide_m": float(s[dae.STAT_SLIDE]),
+                "cable_stretch_max_m": self.stretch_max}
 
     def truth(self) -> dict:
         """Ground truth: q, qd, the points, the energies, lam, whether it fell, and the

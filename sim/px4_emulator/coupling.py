@@ -158,6 +158,17 @@ class ObjectLoad:
         L = np.array([self.att[i].length for i in taut])
         return locate_c_taut(P, L, h, contact=contact)[0]
 
+    def stretch(self, points: Sequence[np.ndarray], c: np.ndarray) -> float:
+        """How far C is beyond the held cables' lengths from their attachment points (m;
+        planner.cables.stretch; -inf with none held). A cable is held while it is hooked and
+        not released, and not paid out (a paid-out cable is longer than its length)."""
+        from planner.cables import stretch
+
+        held = [i for i, a in enumerate(self.att)
+                if a.kind == "cable" and self.engaged(i) and not self.paid_out[i]]
+        return stretch(np.array([points[i] for i in held], float).reshape(-1, 3),
+                       np.array([self.att[i].length for i in held]), c)
+
     def update(self, c: np.ndarray, force_at_c: np.ndarray, g_hat: np.ndarray | None,
                vehicle_positions: Sequence[np.ndarray], dt: float = 0.005) -> np.ndarray:
         """New C and force the robots apply at C (world, N). A slack cable becomes taut when

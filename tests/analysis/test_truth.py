@@ -31,6 +31,16 @@ def test_the_invariants_of_a_rolling_world_hold_and_a_sliding_one_is_caught():
     assert world_invariants([{"t_meas": 0.0, "q": [0] * 5}]) is None   # no invariants logged
 
 
+def test_a_world_whose_c_left_its_cables_is_caught():
+    rows = _truth()
+    assert world_invariants(rows)["cable_stretch_max_m"] == 0.0   # a world without cables
+    rows[50]["cable_stretch_max_m"] = 0.004   # within a cable's give: holds
+    assert world_invariants(rows)["invariants_ok"]
+    rows[120]["cable_stretch_max_m"] = 0.125  # C 12.5 cm beyond a 1 m cable
+    inv = world_invariants(rows)
+    assert inv["cable_stretch_max_m"] == pytest.approx(0.125) and not inv["invariants_ok"]
+
+
 def test_the_estimators_error_is_measured_against_the_truth_at_its_own_times():
     tr = _truth()
     rng = np.random.default_rng(0)

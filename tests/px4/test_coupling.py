@@ -88,6 +88,22 @@ def test_slack_unhooked_and_pushing_cables_carry_nothing() -> None:
     assert load.released == [True, False] and not load.engaged(0)
 
 
+def test_the_cable_invariant_counts_only_the_cables_a_vehicle_holds() -> None:
+    F, C, G, targets = v_at_55()
+    vp = [tg.position for tg in targets]
+    load = ObjectLoad([Attachment("cable", np.zeros(3), 1.0)] * 2)
+    far = [C + 1.3 * (p - C) for p in vp]   # 1.3 m from C on 1 m cables
+    assert load.stretch(far, C) == -math.inf   # unhooked: nothing holds C yet
+    load.hooked = [True, False]
+    assert load.stretch(far, C) == pytest.approx(0.3)
+    assert load.stretch(vp, C) == pytest.approx(0.0, abs=1e-9)   # at its length: no stretch
+    load.slacken(0)   # paid out: longer than its length, it holds nothing
+    assert load.stretch(far, C) == -math.inf
+    load.paid_out = [False, False]
+    load.released = [True, False]   # landed and let go: the cable no longer holds C
+    assert load.stretch(far, C) == -math.inf
+
+
 def test_taut_cables_are_rods_and_c_is_where_the_object_has_it_on_their_circle() -> None:
     F, C, G, targets = v_at_55()
     load = taut_load()

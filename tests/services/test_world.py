@@ -170,7 +170,7 @@ def test_a_cable_pair_puts_c_on_its_rods_at_the_objects_height():
     """Two taut cables (planner.cables.locate_c_taut with the object's contact point): the
     object's own C stays at each cable's length from its anchor while the anchors move (C
     where the V's circle meets the sphere about G through C)."""
-    from planner.cables import locate_c_taut
+    from planner.cables import locate_c_taut, stretch
 
     nut = math.radians(40.0)
     c0 = np.array([0.0, 0.0, OBJ.height_for_nutation(nut)])
@@ -183,7 +183,7 @@ def test_a_cable_pair_puts_c_on_its_rods_at_the_objects_height():
     def c_of(ps, c, g):
         return locate_c_taut(np.array(ps), L, c, contact=g)[0]
 
-    w = World(OBJ, q0, c_of)
+    w = World(OBJ, q0, c_of, cable_stretch=lambda ps, c: stretch(np.array(ps), L, c))
     err = []
     for k in range(600):
         t = 0.005 * k
@@ -198,6 +198,38 @@ def test_a_cable_pair_puts_c_on_its_rods_at_the_objects_height():
     assert tr["rim_arc_m"] > 0.05
     assert max(err[20:]) < 2e-3   # on the rods (to the extrapolation between states)
     assert tr["slip_ratio"] == pytest.approx(1.0, abs=0.005)
+    # the cable invariant sees the same: never beyond the rods by more than their noise
+    assert 0.0 <= tr["cable_stretch_max_m"] < 2e-3 and w.stretch_checks > 500
+
+
+def test_anchors_lifted_beyond_the_objects_reach_break_the_cable_invariant():
+    """The DAE takes only C's horizontal motion: anchors that rise higher than the rolling
+    object can follow (as arms holding C at a stale height do) leave the object's C beyond the
+    cables, which the rolling invariants cannot see; the cable invariant measures it."""
+    from analysis.truth import STRETCH_TOLERANCE_M
+    from planner.cables import locate_c_taut, stretch
+
+    nut = math.radians(40.0)
+    c0 = np.array([0.0, 0.0, OBJ.height_for_nutation(nut)])
+    q0 = configuration(OBJ, c0, nut)
+    c = points(OBJ, q0)["C"]
+    L = np.array([1.0, 1.0])
+    anchors0 = np.array([c + [-0.5, -0.3, 0.0], c + [0.5, -0.3, 0.0]])
+    anchors0[:, 2] = c[2] + np.sqrt(L[0] ** 2 - 0.5 ** 2 - 0.3 ** 2)
+    w = World(OBJ, q0, lambda ps, c, g: locate_c_taut(np.array(ps), L, c, contact=g)[0],
+              cable_stretch=lambda ps, c: stretch(np.array(ps), L, c))
+    lift = 0.6   # 0.3 m the object follows by standing up (40 -> 20 deg); not 0.6 m
+    for k in range(600):   # 0.6 m up in 2 s, then held for 1 s
+        t = 0.005 * k
+        P = anchors0 + np.array([0.0, 0.0, lift * min(t / 2.0, 1.0)])
+        v = np.array([0.0, 0.0, lift / 2.0 if t < 2.0 else 0.0])
+        w.set_robots(t, list(P), [v, v])
+        w.advance(t + 0.005, max_steps=10, exact=True)
+    tr = w.truth()
+    gap = max(np.linalg.norm(tr["C"] - P[i]) - L[i] for i in range(2))
+    assert gap > 0.1   # the object's C really is beyond its cables
+    assert tr["cable_stretch_max_m"] == pytest.approx(gap, abs=0.01)
+    assert tr["cable_stretch_max_m"] > STRETCH_TOLERANCE_M
 
 
 def test_the_arms_feel_the_mean_force_of_the_interval_and_its_impulse_is_kept() -> None:
