@@ -489,9 +489,9 @@ def judge(r: dict[str, Any], expected_robots: list[str] | tuple[str, ...] = (),
     the robots its deployment has and why the run itself failed before the walk, if it did).
 
     invalid: the SITL world broke its invariants (it slid, its input jumped, or its C left the
-    cables): nothing it measured counts; walked: WALK steps with net progress along the commanded heading (or the
-    direction of travel), within SIDEWAYS_DEG of it, no abort, not fallen, every robot ended
-    as it must;
+    cables): nothing it measured counts; walked: WALK steps with net progress along the
+    commanded heading (or the direction of travel), within SIDEWAYS_DEG of it, no abort, not
+    fallen, every robot ended as it must;
     degraded: the same, but the WALK amplitude more than AMPLITUDE_SHORTFALL_DEG below the
     gait's setpoint or the swing-up stalled (the gait lowered its setpoint); aborted: the gait
     aborted, the planner died mid-gait, or a robot did not end as it must; fell; no_walk: no
