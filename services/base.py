@@ -233,15 +233,17 @@ class ServiceBase:
         q = self.queue
         while not self.stop_event.is_set():
             timeout = next_tick - time.monotonic()
-            if timeout > 0:
-                try:
-                    key, msg = q.get(timeout=timeout)
+            try:
+                # behind its ticks (a tick longer than the period) the service still takes
+                # its messages: a world a few ticks late would otherwise stop hearing the
+                # robots and drive C from their states of half a second ago
+                key, msg = q.get(timeout=timeout) if timeout > 0 else q.get_nowait()
+                self.handle(key, msg)
+                for _ in range(5000):  # bounded, so ticks are never starved
+                    key, msg = q.get_nowait()
                     self.handle(key, msg)
-                    for _ in range(5000):  # bounded, so ticks are never starved
-                        key, msg = q.get_nowait()
-                        self.handle(key, msg)
-                except queue.Empty:
-                    pass
+            except queue.Empty:
+                pass
             now = time.monotonic()
             if now >= next_tick:
                 self.tick(now)
