@@ -27,7 +27,8 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
               reasons: tuple = (), stall: dict | None = None, amplitude: float = 40.0,
               setpoint: float = 40.0, vehicles: dict | None = None, gap: tuple | None = None,
               planner_pids: tuple = (1,), fell: bool = False,
-              arm_tail: tuple | None = None, held: bool = False, slide: float = 0.0) -> None:
+              arm_tail: tuple | None = None, held: bool = False, slide: float = 0.0,
+              stretch: float = 0.0) -> None:
     """A SITL-like log: the gait's status through `phases` (2 s each, TIP_FORWARD 4 s, WALK as
     long as its steps),
     WALK step events, the truth of G zigzagging `step_m` per step toward `heading_deg`,
@@ -35,7 +36,7 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
     otherwise one arm, ok; arm_tail = (ok, mode, commanded): its last second, with setpoints
     to the end or, not commanded, none after the last 1.5 s), setpoints silent for
     gap = (phase, seconds) from 0.1 s into the phase; the world's contact path `slide` longer
-    than the arc its rim rolled."""
+    than the arc its rim rolled; its C `stretch` m beyond its cables from half-way on."""
     log = McapLog(path, flush_s=0.0)
     ns = [1_000_000_000]
 
@@ -89,7 +90,8 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
             t_meas=float(tt), q=[0.0, 0.0, 0.0, th, 0.0], qd=[0.0] * 5,
             G=[float(gxy[0]), float(gxy[1]), 0.0], D=[0.0, 0.0, 0.3], C=[0.0, 0.0, 1.4],
             fell=bool(fell and tt > t_end - 1.0), rim_arc_m=0.3 * float(tt),
-            contact_path_m=0.3 * (1.0 + slide) * float(tt)))
+            contact_path_m=0.3 * (1.0 + slide) * float(tt),
+            cable_stretch_max_m=stretch if tt > t_end / 2 else 0.0))
     robots = vehicles or {"arm0": None}
     seq = 0
     for tt in np.arange(0.0, t_end, 0.02):
@@ -236,6 +238,16 @@ def test_a_world_that_slid_makes_the_run_invalid(tmp_path) -> None:
     assert r["outcome_reason"].startswith("invalid: the world broke its invariants (slip "
                                           "ratio 1.230")
     assert "BROKEN" in markdown(r)
+
+
+def test_a_world_whose_c_left_its_cables_makes_the_run_invalid(tmp_path) -> None:
+    """The DAE takes C's horizontal motion only: a world whose object's C went 12 cm beyond
+    a 1 m cable rolled without slipping, and still no figure of it counts."""
+    r = outcome(tmp_path, stretch=0.12)
+    assert r["slip_ratio"] == pytest.approx(1.0)
+    assert r["outcome"] == "invalid" and r["world"]["cable_stretch_max_m"] == pytest.approx(0.12)
+    assert "C up to 120 mm beyond its cables" in r["outcome_reason"]
+    assert "120.0 mm beyond a held cable: BROKEN" in markdown(r)
 
 
 def test_a_fall_is_fell(tmp_path) -> None:
