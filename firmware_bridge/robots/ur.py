@@ -163,7 +163,8 @@ class URRobot(Robot):
 
     config_keys = frozenset({
         "host", "model", "base_position", "base_rotation", "base_yaw_deg", "tcp",
-        "tcp_orientation", "servo", "rate_hz", "lookahead_s", "gain", "setpoint_timeout_s",
+        "tcp_orientation", "servo", "rate_hz", "rtde_hz", "lookahead_s", "gain",
+        "setpoint_timeout_s",
         "extrapolate_max_s", "max_jump_m", "joint_speed_margin", "move_speed", "move_accel",
         "watchdog_hz", "servo_smoothing", "servo_speed_frac", "servo_accel", "link_timeout_s",
         "reconnect_period_s", "auto_recover", "max_recoveries", "unlock_timeout_s",
@@ -192,6 +193,13 @@ class URRobot(Robot):
         if self.servo_mode not in ("servoj", "servol"):
             raise RobotError(f"servo must be 'servoj' or 'servol', got '{self.servo_mode}'")
         self.rate_hz = float(c.get("rate_hz", 0.0))  # 0: from the controller version
+        # the rate asked of the controller's RTDE output, for both interfaces (0: its own,
+        # 500 Hz on an e-Series): each is parsed on this host, so an arm servoed at 125 Hz
+        # need not receive at 500 Hz
+        self.rtde_hz = float(c.get("rtde_hz", 0.0))
+        if not (self.rtde_hz == 0.0 or 1.0 <= self.rtde_hz <= 500.0):
+            raise RobotError(f"rtde_hz must be 0 (the controller's rate) or in [1, 500] Hz, "
+                             f"got {self.rtde_hz}")
         self.lookahead_s = float(c.get("lookahead_s", 0.05))
         self.gain = float(c.get("gain", 500.0))
         if not 0.03 <= self.lookahead_s <= 0.2:
@@ -278,9 +286,10 @@ class URRobot(Robot):
         # built out of the realtime class (the constructors wait for the script in a busy
         # loop); ur_rtde's receive pumps started meanwhile get the service's class back
         with time_sharing(), keep_class_of_new_threads(*self._pump_class):
-            r = rtde_receive.RTDEReceiveInterface(self.host)
+            freq = self.rtde_hz if self.rtde_hz > 0 else -1.0  # -1: ur_rtde's default
+            r = rtde_receive.RTDEReceiveInterface(self.host, freq)
             try:
-                c = rtde_control.RTDEControlInterface(self.host)
+                c = rtde_control.RTDEControlInterface(self.host, freq)
             except RuntimeError:
                 self._drop(None, r)
                 raise

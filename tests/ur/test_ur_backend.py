@@ -166,6 +166,29 @@ def test_servol_mode_streams_poses_the_controller_solves(emulator) -> None:
     asyncio.run(run())
 
 
+def test_an_arm_servoed_at_125_hz_asks_its_rtde_output_at_125_hz(emulator) -> None:
+    """`rtde_hz`: both interfaces ask the controller for that output rate (the emulator's
+    controller time then steps 8 ms between packets, not 2), and the arm still tracks."""
+    with pytest.raises(RobotError, match="rtde_hz"):
+        URRobot("arm", config(rtde_hz=900.0))
+
+    async def run() -> None:
+        rb, start = await _start(emulator, rate_hz=125.0, rtde_hz=125.0)
+        stamps = []
+        t_end = time.monotonic() + 0.5
+        while time.monotonic() < t_end:
+            stamps.append(rb._rcall("getTimestamp"))  # noqa: SLF001 - the receive interface
+            await asyncio.sleep(0.001)
+        steps = np.diff(np.unique(stamps))
+        assert np.median(steps) == pytest.approx(0.008, abs=1e-9)
+        lag, rms = await _stream(rb, start, 1.5)
+        assert rms < 0.01 and lag < 0.2, (lag, rms)
+        await rb.finish()
+        await rb.close()
+
+    asyncio.run(run())
+
+
 def test_unreachable_and_bad_setpoints_are_refused_before_they_are_sent(emulator) -> None:
     async def run() -> None:
         rb, start = await _start(emulator)
