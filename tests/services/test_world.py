@@ -166,10 +166,10 @@ def test_the_world_rolls_without_slipping_on_noisy_robot_states():
     assert tr["constraint_residual_max"] > clean["constraint_residual_max"]
 
 
-def test_a_cable_pair_puts_c_on_its_rods_at_the_objects_height():
-    """Two taut cables (planner.cables.locate_c_taut with the object's contact point): the
-    object's own C stays at each cable's length from its anchor while the anchors move (C
-    where the V's circle meets the sphere about G through C)."""
+def _cable_pair_world() -> tuple[World, np.ndarray, np.ndarray]:
+    """The object at nutation 40 deg held by two taut 1 m cables from anchors 1 m apart
+    (planner.cables.locate_c_taut with the object's contact point), the cable invariant on:
+    (world, cable lengths, anchors)."""
     from planner.cables import locate_c_taut, stretch
 
     nut = math.radians(40.0)
@@ -177,13 +177,18 @@ def test_a_cable_pair_puts_c_on_its_rods_at_the_objects_height():
     q0 = configuration(OBJ, c0, nut)
     c = points(OBJ, q0)["C"]
     L = np.array([1.0, 1.0])
-    anchors0 = np.array([c + [-0.5, -0.3, 0.75], c + [0.5, -0.3, 0.75]])
+    anchors0 = np.array([c + [-0.5, -0.3, 0.0], c + [0.5, -0.3, 0.0]])
     anchors0[:, 2] = c[2] + np.sqrt(L[0] ** 2 - 0.5 ** 2 - 0.3 ** 2)
+    w = World(OBJ, q0, lambda ps, c, g: locate_c_taut(np.array(ps), L, c, contact=g)[0],
+              cable_stretch=lambda ps, c: stretch(np.array(ps), L, c))
+    return w, L, anchors0
 
-    def c_of(ps, c, g):
-        return locate_c_taut(np.array(ps), L, c, contact=g)[0]
 
-    w = World(OBJ, q0, c_of, cable_stretch=lambda ps, c: stretch(np.array(ps), L, c))
+def test_a_cable_pair_puts_c_on_its_rods_at_the_objects_height():
+    """Two taut cables (planner.cables.locate_c_taut with the object's contact point): the
+    object's own C stays at each cable's length from its anchor while the anchors move (C
+    where the V's circle meets the sphere about G through C)."""
+    w, L, anchors0 = _cable_pair_world()
     err = []
     for k in range(600):
         t = 0.005 * k
@@ -207,17 +212,8 @@ def test_anchors_lifted_beyond_the_objects_reach_break_the_cable_invariant():
     object can follow (as arms holding C at a stale height do) leave the object's C beyond the
     cables, which the rolling invariants cannot see; the cable invariant measures it."""
     from analysis.truth import STRETCH_TOLERANCE_M
-    from planner.cables import locate_c_taut, stretch
 
-    nut = math.radians(40.0)
-    c0 = np.array([0.0, 0.0, OBJ.height_for_nutation(nut)])
-    q0 = configuration(OBJ, c0, nut)
-    c = points(OBJ, q0)["C"]
-    L = np.array([1.0, 1.0])
-    anchors0 = np.array([c + [-0.5, -0.3, 0.0], c + [0.5, -0.3, 0.0]])
-    anchors0[:, 2] = c[2] + np.sqrt(L[0] ** 2 - 0.5 ** 2 - 0.3 ** 2)
-    w = World(OBJ, q0, lambda ps, c, g: locate_c_taut(np.array(ps), L, c, contact=g)[0],
-              cable_stretch=lambda ps, c: stretch(np.array(ps), L, c))
+    w, L, anchors0 = _cable_pair_world()
     lift = 0.6   # 0.3 m the object follows by standing up (40 -> 20 deg); not 0.6 m
     for k in range(600):   # 0.6 m up in 2 s, then held for 1 s
         t = 0.005 * k
