@@ -1,8 +1,12 @@
 """`rockwalk table`: the Fig. 9(c) table (single-arm rock and walk on the lab floor) from the
-closed-loop simulation, side by side with the paper's measured figures."""
+closed-loop simulation, side by side with the paper's measured figures; `--sitl`: the paper's
+experiments of Sec. VII (Figs. 9(c), 11(d), 12(e), 13(c)) run through SITL on the field files
+(cli/commands/table_sitl.py)."""
 
 from __future__ import annotations
 
+from analysis.paper import FIG9C
+from cli.commands import table_sitl
 from cli.commands.simulate import AMPLITUDE, LOSS, simulate, simulate_args
 from cli.common import Range, add_json_flag, emit, number, progress
 
@@ -13,13 +17,7 @@ ROW_KEYS = ("object", "nutation_deg", "loss", "steps", "sim_forward_per_step_cm"
 STEPS = Range(4, 100_000, lo_in=True, hi_in=True, integer=True)  # dynamics.walk.MIN_STEPS
 
 # Fig. 9(c): (object, nutation deg) -> (net forward per step cm, amplitude deg mean, std)
-PAPER = {
-    ("small-steel", 20.0): (0.67, 39.9, 4.0),
-    ("medium-steel", 20.0): (0.75, 40.3, 2.1),
-    ("large-steel", 20.0): (1.07, 39.5, 0.6),
-    ("large-steel", 25.0): (0.93, 37.7, 0.6),
-    ("large-steel", 30.0): (0.84, 36.9, 0.6),
-}
+PAPER = {k: v[:3] for k, v in FIG9C.items()}
 # Sec. VII-F1b: the moai replica, nutation 15 deg, amplitude 20 deg, 15 % loss per step:
 # 4.1 cm per step predicted by the paper's model (not a measurement)
 MOAI = ("moai", 15.0, 20.0, 0.15, 4.1)
@@ -34,7 +32,8 @@ def register(sub) -> None:
     number(p, "--amplitude", AMPLITUDE, "spin amplitude the gait walks at (the moai row: 20)",
            default=40.0)
     p.add_argument("--no-moai", action="store_true", help="leave the moai row out")
-    add_json_flag(p, KEYS)
+    table_sitl.add_arguments(p)
+    add_json_flag(p, KEYS, note="; with --sitl: rows")
     p.set_defaults(func=run)
 
 
@@ -68,6 +67,9 @@ def eq7_fits() -> list[dict]:
 
 
 def run(args) -> int:
+    if args.sitl:
+        return table_sitl.run(args)
+    table_sitl.refuse_sitl_options(args)
     rows = []
     cases = [("large-steel", 20.0), ("large-steel", 25.0), ("large-steel", 30.0),
              ("medium-steel", 20.0), ("medium-steel", 25.0), ("medium-steel", 30.0),

@@ -254,6 +254,10 @@ BAD = [
     (["simulate", "--object", "{dir}", "--steps", "2"], "is a directory"),
     (["simulate", "--steps", "2", "--plots", "{file}"], "a file of that name exists"),
     (["table", "--steps", "3"], "--steps: must be in [4, 100000], got 3"),
+    (["table", "--sitl", "--rows", "fig9c-21"], "argument --rows: invalid choice: 'fig9c-21'"),
+    (["table", "--duration", "30"], "--duration is an option of `table --sitl`"),
+    (["table", "--sitl", "--steps", "10"],
+     "--steps is an option of the simulation table, not of --sitl"),
     (["cables", "--angle", "0"], "--angle: must be in (0, 180) deg, got 0"),
     (["cables", "--robots", "1000"], "--robots: must be in [1, 16]"),  # at parse time
     (["cables", "--object", "{dir}"], "is a directory"),
