@@ -46,7 +46,7 @@ from planner.flight import FlightConfig, FlightPlan, slack_point  # noqa: E402
 from planner.gait import Gait  # noqa: E402
 from services.config import load_deployment  # noqa: E402
 from services.layout import c_start, initial_robot_positions, q_start, team  # noqa: E402
-from sim.px4_emulator.coupling import AccelerationFilter, Attachment, ObjectLoad  # noqa: E402
+from sim.px4_emulator.coupling import Attachment, ObjectLoad  # noqa: E402
 from sim.px4_emulator.multirotor import Multirotor, MultirotorParams, PositionTarget  # noqa: E402
 from sim.px4_emulator.params import ParamTable, apply_gains  # noqa: E402
 from sim.world import World  # noqa: E402
@@ -133,7 +133,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         m.thrust = m.thrust_sp = mp.hover_thrust
         vehicles.append(m)
     sp_vehicle = [PositionTarget(v.position.copy()) for v in vehicles]
-    accel = AccelerationFilter(len(vehicles))
+    accel = load.acceleration_filter()
     kin_acc = [np.zeros(3) for _ in vehicles]  # --ideal: the acceleration of the setpoint path
     load.update_hooks(c0, [v.position for v in vehicles], [True] * len(vehicles),
                       [True] * len(vehicles))
@@ -245,6 +245,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
             F = np.asarray(force_at_c(obj, world.y[:5], world.y[5:], world.lam), float)
             gh = trw["C"] - trw["G"]
             load.update(trw["C"], F, gh / np.linalg.norm(gh), vp, dt=SIM_DT)
+            load.update_caging(world.p, world.y, world.c_spin)
             world.advance(t + SIM_DT, max_steps=10, exact=True)
         # the vehicles, 250 Hz
         if k % 4 == 1:
@@ -258,7 +259,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
                     thr[i].append(v.thrust_pct)
                     continue
                 v.control(sp_vehicle[i], VEHICLE_DT)
-                v.f_ext = load.force(i, v.position)
+                v.set_load(load.load(i, v.position))
                 v.step(VEHICLE_DT)
                 thr[i].append(v.thrust_pct)
                 rid = ids[i]

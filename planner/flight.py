@@ -15,7 +15,9 @@ with time as an argument:
   blended out with a minimum-jerk ramp over `catch_s`;
 - after the gait has walked and is back to IDLE (STOP, RAISE done), or after it aborted and
   held for `abort_hold_s`, the cables are slackened and the vehicles land.
-Caging robots (no cable) follow their target in every phase.
+Caging robots (no cable) follow their target in every phase; once one holds C (measured
+within CAGE_M of it) the load of the object it holds is fed forward in every phase
+(`caging_loads`), as the cables' is while they are tensioned.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import numpy as np
 FLIGHT_PHASES = ("FORMATION", "PRETENSION", "TAUT", "SLACKEN", "LAND", "DONE")
 TIGHT_M = 0.01  # a vehicle this close to its cable's length from C holds a tight cable
 TAUT_SLACK_M = 0.05  # with the cables taut (TAUT), a cable counts as tight unless this slack
+CAGE_M = 0.05  # a caging robot measured this close to C (horizontally) holds it
 WALKING = ("TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE")
 
 
@@ -41,8 +44,9 @@ class FlightConfig:
     abort before slackening (s); land_s: how long LAND setpoints are sent (s); max_speed: the
     fastest a target may move (m/s): a faster allocation (the formation turning with the
     object's precession) is followed at this speed, never jumped to; vehicle_mass_kg > 0: the
-    expected cable tension is fed forward as the acceleration that balances it (a light vehicle's
-    position loop alone would sag by metres under a load of half its weight)."""
+    expected cable tension (a caging robot: the load on the C it holds) is fed forward as the
+    acceleration that balances it (a light vehicle's position loop alone would sag by metres
+    under a load of half its weight)."""
 
     slack_m: float = 0.15
     pretension_m: float = 0.02
@@ -59,8 +63,9 @@ class FlightConfig:
     # measured at its cable's length from the planned C; "measured" feeds the load of the
     # current object state on the measured cables (FlightPlan.loads) plus C's planned
     # acceleration: the object's tension grows as it leans, and only a feed-forward that
-    # follows the current state cancels that negative stiffness (a caging robot: C's
-    # planned acceleration only)
+    # follows the current state cancels that negative stiffness (a caging robot: the
+    # horizontal load on the C it holds, `caging_loads`, which grows as the object rights
+    # itself)
 
     def validate(self) -> None:
         for k in ("pretension_s", "slacken_s", "catch_s", "land_s", "max_speed"):
@@ -110,6 +115,34 @@ def cable_loads(c: np.ndarray, force: np.ndarray, g_hat: np.ndarray | None,
     x = np.linalg.lstsq(np.hstack(cols), F, rcond=None)[0]
     for k, rid in enumerate(ids):
         out[rid] = -max(float(x[k]), 0.0) * U[k]  # the cable pulls its robot toward C
+    return out
+
+
+def caging_loads(c: np.ndarray, force: np.ndarray, g_hat: np.ndarray | None,
+                 measured: Mapping[str, np.ndarray | None], ids: Sequence[str],
+                 reach_m: float = CAGE_M) -> dict[str, np.ndarray]:
+    """The force (world, N) the object puts on each caging robot of `ids` now: the U-shaped
+    end-effector slides along the rod, so it carries the horizontal member of `force` (the
+    force the robots must apply at C, force_at_c of the current state: the part along GC
+    `g_hat` goes to the ground), shared by the robots measured within `reach_m` of C
+    horizontally (those that hold it); the others feel nothing."""
+    c = np.asarray(c, float)
+    F = np.asarray(force, float)
+    out = {rid: np.zeros(3) for rid in ids}
+    holding = []
+    for rid in ids:
+        m = measured.get(rid)
+        if m is not None and np.all(np.isfinite(m)) and float(np.hypot(
+                *(np.asarray(m, float)[:2] - c[:2]))) <= reach_m:
+            holding.append(rid)
+    if not holding or not np.all(np.isfinite(F)):
+        return out
+    fh = F.copy()
+    if g_hat is not None and abs(float(g_hat[2])) > 1e-9:
+        fh = F - (F[2] / float(g_hat[2])) * np.asarray(g_hat, float)
+    fh[2] = 0.0
+    for rid in holding:
+        out[rid] = -fh / len(holding)
     return out
 
 
@@ -222,13 +255,18 @@ class FlightPlan:
     # --- targets ------------------------------------------------------------------------------
     def loads(self, c: np.ndarray, force: np.ndarray, g_hat: np.ndarray | None,
               measured: Mapping[str, np.ndarray | None]) -> dict[str, np.ndarray]:
-        """cable_loads for this team's cable robots (for `targets(loads=...)`), from the
-        object's estimated C and force at C now: with the cables taut (TAUT) a cable counts as
-        tight unless TAUT_SLACK_M slack (the measured vehicle lags), else within TIGHT_M."""
+        """cable_loads for this team's cable robots and caging_loads for its caging robots
+        (for `targets(loads=...)`), from the object's estimated C and force at C now: with the
+        cables taut (TAUT) a cable counts as tight unless TAUT_SLACK_M slack (the measured
+        vehicle lags), else within TIGHT_M."""
         lengths = {rid: float(n) for rid, n in zip(self.ids, self.lengths, strict=True)
                    if n is not None}
+        cage = [rid for rid, n in zip(self.ids, self.lengths, strict=True) if n is None]
         tol = TAUT_SLACK_M if self.phase == "TAUT" else TIGHT_M
-        return cable_loads(c, force, g_hat, measured, lengths, tol) if lengths else {}
+        out = cable_loads(c, force, g_hat, measured, lengths, tol) if lengths else {}
+        if cage:
+            out.update(caging_loads(c, force, g_hat, measured, cage))
+        return out
 
     def feedforward(self, c: np.ndarray, g: np.ndarray, force: np.ndarray,
                     c_acceleration: np.ndarray, measured: Mapping[str, np.ndarray | None]
@@ -257,7 +295,8 @@ class FlightPlan:
         tension forward while the vehicle is measured at its cable's length from C (a slack
         vehicle fed forward would fly off). `loads` (cable_loads of the current object state
         and the measured vehicles), when given, replaces the planned `tensions`: the
-        acceleration that balances the load the vehicle feels now. DONE: no targets."""
+        acceleration that balances the load the vehicle feels now (a caging robot's in every
+        phase: it holds C from its arrival to its landing). DONE: no targets."""
         self.advance(t)
         if self.phase == "DONE":
             return {}
@@ -271,6 +310,10 @@ class FlightPlan:
             acc = np.zeros(3)
             if c_acceleration is not None and s > 0:
                 acc = s * np.asarray(c_acceleration, float)
+            if length is None and self.config.vehicle_mass_kg > 0 and loads is not None:
+                # a caging robot holding C: the load it holds, in every phase
+                acc = acc - np.asarray(loads.get(rid, np.zeros(3)), float) / (
+                    self.config.vehicle_mass_kg)
             if length is not None:
                 cf = self.config
                 extra = cf.pretension_m * s - cf.slack_m * (1.0 - s)

@@ -171,7 +171,7 @@ class SimService(ServiceBase):
         robot's MAVSDK port, coupled to the object through ObjectLoad force hooks."""
         from services.layout import initial_robot_positions
         from sim.px4_emulator import MultirotorParams, Px4Emulator
-        from sim.px4_emulator.coupling import AccelerationFilter, Attachment, ObjectLoad
+        from sim.px4_emulator.coupling import Attachment, ObjectLoad
 
         svcs = {s.robot_id: s for s in self._emulated("px4")}
         if not svcs:
@@ -188,7 +188,7 @@ class SimService(ServiceBase):
                 off = off + r.offset
             atts.append(Attachment(r.attachment, off, r.cable_length))
         self.px4_load = ObjectLoad(atts)
-        self.px4_accel = AccelerationFilter(len(atts))
+        self.px4_accel = self.px4_load.acceleration_filter()
         for i, r in enumerate(tm.robots):
             be = dict(svcs[r.id].params.backend)
             port = loopback_udp_port(str(be.get("connection", "")))
@@ -266,7 +266,7 @@ class SimService(ServiceBase):
         flying = [s["armed"] and not s["landed"] and s["mode"] != "AUTO.LAND" for s in snaps]
         load.update_hooks(c, vp, [f and s["mode"] == "OFFBOARD" for f, s in zip(
             flying, snaps, strict=True)], flying)
-        # C's acceleration from the vehicles' (low-passed: coupling.AccelerationFilter)
+        # C's acceleration from the vehicles' (cables low-passed: ObjectLoad.acceleration_filter)
         acc = self.px4_accel.update([s["acceleration"] for s in snaps], 1.0 / self.tick_hz)
         for i, (r, s) in enumerate(zip(self.robot_ids, snaps, strict=True)):
             self.robot_pos[r] = (s["t"], load.attachment_point(i, s["position"]),
@@ -276,6 +276,7 @@ class SimService(ServiceBase):
         F = np.asarray(force_at_c(w.obj, w.y[:5], w.y[5:], w.lam), float)
         gh = tr["C"] - tr["G"]
         load.update(tr["C"], F, gh / np.linalg.norm(gh), vp, dt=1.0 / self.tick_hz)
+        load.update_caging(w.p, w.y, w.c_spin)  # a caging vehicle's load: implicit, its step
 
     # --- sensors ---------------------------------------------------------------------------
     def _specs(self):

@@ -7,8 +7,15 @@ module turns F into one force per vehicle, along the vehicles' *actual* geometry
 - cable: the taut cables (attachment point at its cable's length from C) share F up to the
   ground share along GC (planner.cables.solve_tensions on the actual directions); the object
   pulls each vehicle toward C with its tension. A slack cable carries nothing.
-- caging: the U-shaped end-effector slides along the rod, so it pushes the object with F's
-  member without a part along GC (planner.allocation); the vehicle feels the reaction.
+- caging: the U-shaped end-effector holds C rigidly in the horizontal and slides along the
+  rod, so the vehicle and the object move together there: the vehicle feels the reaction of
+  the DAE's horizontal multiplier at C, which is affine in C's horizontal acceleration a,
+  f_C = f0 + K a (`caging_response`; K is the object's effective mass at C). The vehicle gets
+  it as a `multirotor.Load` (force -f0, added mass K) and its physics step solves
+  (m + K) a = forces: the coupled system vehicle + object, implicit. Fed back as a plain force
+  of the last tick's a, the loop vehicle -> a -> reaction -> vehicle would have gain K / m
+  (0.4-0.8 for a 0.25 kg vehicle on large-steel) and ring; the world takes the vehicle's own
+  acceleration for C's, unfiltered (`acceleration_filter`).
 
 A cable (or the U-shaped end-effector) is *hooked* only once its vehicle has come within reach
 of C (cable: |a - C| <= length - hook_margin_m, slack; caging: within `caging_catch_m`), and
@@ -21,8 +28,9 @@ sphere about the object's contact point G through its C (the rim point at G is a
 it rolls), so a smooth function of the vehicles' positions between those events (the world
 differentiates it for C's velocity).
 
-`force(i, position)` is what an emulator's force hook calls (250 Hz, its own thread); `update`
-is called by the world's tick. Both only swap immutable tuples, so no lock is needed.
+`load(i, position)` is what an emulator's force hook calls (250 Hz, its own thread); `update`
+and `update_caging` are called by the world's tick. They only swap immutable values, so no
+lock is needed.
 """
 
 from __future__ import annotations
@@ -32,6 +40,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from sim.px4_emulator.multirotor import Load
 
 TAUT_TOL_M = 0.002  # a slack cable within this of its length becomes taut
 EZ = np.array([0.0, 0.0, 1.0])
@@ -49,30 +59,53 @@ def signed_tensions(directions: np.ndarray, force: np.ndarray, g_hat: np.ndarray
     return x[: K.shape[1] - (1 if g_hat is not None else 0)]
 
 
+def caging_response(params: np.ndarray, y: np.ndarray, c_spin: float = 0.0
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(f0, K): the horizontal force the robots apply at C in state y (the DAE's multipliers
+    lam[2:4]) as the affine function f0 + K a of C's horizontal acceleration a (3-vector and
+    3x3, zero vertical row and column: the U slides along the rod). K is the object's
+    effective mass at C (symmetric, positive semi-definite). The DAE is linear in a for a
+    given state, so three solves give the map exactly."""
+    from dynamics import dae
+
+    p = np.asarray(params, float)
+    y = np.asarray(y, float)
+    ref = np.zeros(6)
+    f = []
+    for a in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0)):
+        ref[4], ref[5] = a
+        _, lam = dae.accelerations(y, p, ref, np.zeros(3), c_spin, 0.0)
+        f.append(np.array([lam[2], lam[3], 0.0]))
+    K = np.zeros((3, 3))
+    K[:, 0], K[:, 1] = f[1] - f[0], f[2] - f[0]
+    return f[0], K
+
+
 class AccelerationFilter:
-    """Low-passed accelerations of the vehicles, for the world's C reference.
+    """The vehicles' accelerations for the world's C reference, low-passed per vehicle.
 
-    The world's DAE needs C's acceleration with its position and velocity: without it C's
-    velocity steps at every world tick and the DAE's velocity projection (least-norm, not the
-    object's inertia) absorbs the steps, so a tilt of C turns the object about the vertical
-    instead of rocking it, and the swing-up stalls at ~1 deg. A vehicle's raw acceleration
-    closes an explicit loop (acceleration -> the object's reaction -> the vehicle's acceleration)
-    with the object's effective mass at C, several times a light vehicle's; low-passed with
-    `tau_s` (30 ms, about the load's own filter) the loop is damped."""
+    The world's DAE needs C's acceleration with its position and velocity: it is what rocks
+    the object (without it C's velocity steps at every world tick). A cable vehicle's tension
+    is explicit (the last tick's, low-passed 30 ms), so its raw acceleration would close a loop
+    acceleration -> the object's reaction -> acceleration; `tau_s` (30 ms, the tension's own
+    filter) damps it. A caging vehicle's load is implicit in its own step (`Load`): its
+    acceleration is already the coupled system's and passes unfiltered (tau 0)."""
 
-    def __init__(self, n: int, tau_s: float = 0.03) -> None:
-        if not tau_s > 0:
-            raise ValueError(f"tau_s must be > 0, got {tau_s}")
-        self.tau_s = tau_s
+    def __init__(self, n: int, tau_s: float | Sequence[float] = 0.03) -> None:
+        taus = [float(tau_s)] * n if np.isscalar(tau_s) else [float(t) for t in tau_s]
+        if len(taus) != n or not all(t >= 0 for t in taus):
+            raise ValueError(f"tau_s must be >= 0 s for each of the {n} vehicles, got {tau_s}")
+        self.tau_s = taus  # 0: that vehicle's acceleration passes unfiltered
         self.value = [np.zeros(3) for _ in range(n)]
 
     def update(self, accelerations: Sequence[np.ndarray], dt: float) -> list[np.ndarray]:
         """Feed the vehicles' accelerations (world, m/s^2) of one tick of dt; a non-finite one
         leaves its vehicle's filter as it was. Returns copies of the filtered values."""
-        k = min(1.0, dt / self.tau_s)
         for i, a in enumerate(accelerations):
             a = np.asarray(a, float)
             if a.shape == (3,) and np.all(np.isfinite(a)):
+                tau = self.tau_s[i]
+                k = min(1.0, dt / tau) if tau > 0 else 1.0
                 self.value[i] = self.value[i] + k * (a - self.value[i])
         return [v.copy() for v in self.value]
 
@@ -91,8 +124,8 @@ class ObjectLoad:
     """Per-vehicle load of the object, for vehicles listed in team order."""
 
     def __init__(self, attachments: Sequence[Attachment], caging_catch_m: float = 0.03,
-                 tau_s: float = 0.03, push_n: float = 0.2, hook_margin_m: float = 0.05,
-                 caging_tau_s: float = 0.3) -> None:
+                 tau_s: float = 0.03, push_n: float = 0.2, hook_margin_m: float = 0.05
+                 ) -> None:
         for a in attachments:
             if a.kind not in ("cable", "caging"):
                 raise ValueError(f"attachment kind must be cable or caging, got {a.kind!r}")
@@ -102,7 +135,6 @@ class ObjectLoad:
         self.catch_m = caging_catch_m
         n = len(self.att)
         self.tau_s = tau_s
-        self.caging_tau_s = caging_tau_s
         self.hook_margin_m = hook_margin_m
         self.push_n = push_n
         self.hooked = [False] * n
@@ -111,13 +143,21 @@ class ObjectLoad:
         self.released = [False] * n
         self._c = np.full(3, math.nan)
         self._tension = np.zeros(n)  # cable tensions (N); caging: unused
-        self._caging_force = np.zeros(3)
+        # the caging vehicles' share of the object's load: Load(-f0, K) / n (update_caging)
+        self._caging = Load(np.zeros(3), np.zeros((3, 3)))
 
     def attachment_point(self, i: int, vehicle_position: np.ndarray) -> np.ndarray:
         return np.asarray(vehicle_position, float) + self.att[i].offset
 
     def engaged(self, i: int) -> bool:
         return self.hooked[i] and not self.released[i]
+
+    def acceleration_filter(self, tau_s: float = 0.03) -> AccelerationFilter:
+        """The filter of the vehicles' accelerations for C's reference: `tau_s` for a cable
+        vehicle (its tension is explicit), none for a caging one (its load is implicit in its
+        own step, so its acceleration is already the coupled system's)."""
+        return AccelerationFilter(len(self.att), [0.0 if a.kind == "caging" else tau_s
+                                                  for a in self.att])
 
     def update_hooks(self, c: np.ndarray, vehicle_positions: Sequence[np.ndarray],
                      can_hook: Sequence[bool], flying: Sequence[bool]) -> None:
@@ -165,7 +205,8 @@ class ObjectLoad:
         would need it to push (the statics give it a negative tension) or when its vehicle
         pays it out (`slacken`). The taut cables share
         F up to the ground share (solve_tensions on the actual directions); the tensions the
-        vehicles feel are low-passed with `tau_s`. Returns the tensions (N)."""
+        vehicles feel are low-passed with `tau_s`. Returns the tensions (N). (Caging
+        vehicles: `update_caging`.)"""
         c = np.asarray(c, float)
         F = np.asarray(force_at_c, float)
         n = len(self.att)
@@ -195,19 +236,22 @@ class ObjectLoad:
                     self.taut[i] = False  # a cable cannot push: it goes slack
                 else:
                     tension[i] = max(float(raw[k]), 0.0)
-        caging = any(self.engaged(i) and a.kind == "caging" for i, a in enumerate(self.att))
-        fh = F  # caging: the end-effector slides along the rod, so it pushes horizontally
-        if g_hat is not None and abs(float(g_hat[2])) > 1e-9:  # (planner.allocation's member)
-            fh = F - (F[2] / float(g_hat[2])) * np.asarray(g_hat, float)
         k = min(1.0, dt / self.tau_s)
         self._tension = self._tension + k * (tension - self._tension)
-        # the caging reaction, low-passed slower: C rigidly on one light vehicle closes an
-        # explicit added-mass loop (vehicle -> C acceleration -> reaction -> vehicle)
-        kc = min(1.0, dt / self.caging_tau_s)
-        self._caging_force = self._caging_force + kc * ((-fh if caging else 0.0)
-                                                       - self._caging_force)
         self._c = c.copy()
         return self._tension.copy()
+
+    def update_caging(self, params: np.ndarray, y: np.ndarray, c_spin: float = 0.0) -> None:
+        """The caging vehicles' load from the object's state y (the world's, now): the
+        reaction of `caging_response`, shared by the engaged caging vehicles. A non-finite
+        state keeps the last load."""
+        n = sum(1 for i, a in enumerate(self.att) if a.kind == "caging" and self.engaged(i))
+        if n == 0:
+            self._caging = Load(np.zeros(3), np.zeros((3, 3)))
+            return
+        f0, K = caging_response(params, y, c_spin)
+        if np.all(np.isfinite(f0)) and np.all(np.isfinite(K)):
+            self._caging = Load(-f0 / n, K / n)
 
     def slacken(self, i: int) -> None:
         """Vehicle i pays its cable out (it flies toward C): slack, and it tightens again only
@@ -215,14 +259,25 @@ class ObjectLoad:
         self.taut[i] = False
         self.paid_out[i] = True
 
+    def load(self, i: int, vehicle_position: np.ndarray) -> Load:
+        """The object's load on vehicle i at its current position: a caging vehicle's is the
+        reaction at C with the object's effective mass (update_caging), a cable's its
+        tension (`force`, no added mass)."""
+        if self.att[i].kind == "caging":
+            if not self.engaged(i):
+                return Load(np.zeros(3), np.zeros((3, 3)))
+            return self._caging
+        return Load(self.force(i, vehicle_position), np.zeros((3, 3)))
+
     def force(self, i: int, vehicle_position: np.ndarray) -> np.ndarray:
         """The object's force on vehicle i (world, N) at its current position: toward C along
-        its cable while taut, the reaction of the caging force, or zero."""
+        its cable while taut; a caging vehicle's at zero acceleration (its `load` is
+        affine in its acceleration); or zero."""
         if not self.engaged(i) or not np.all(np.isfinite(self._c)):
             return np.zeros(3)
         a = self.att[i]
         if a.kind == "caging":
-            return self._caging_force.copy()
+            return self._caging.force.copy()
         r = self._c - self.attachment_point(i, vehicle_position)
         d = float(np.linalg.norm(r))
         if not self.taut[i] or d < 1e-6:
@@ -230,10 +285,10 @@ class ObjectLoad:
         return float(self._tension[i]) * r / d
 
     def hook(self, i: int):
-        """The emulator force hook of vehicle i: `hook(t, position, velocity) -> force`."""
-        def fn(t: float, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """The emulator force hook of vehicle i: `hook(t, position, velocity) -> Load`."""
+        def fn(t: float, position: np.ndarray, velocity: np.ndarray) -> Load:
             del t, velocity
-            return self.force(i, position)
+            return self.load(i, position)
 
         return fn
 

@@ -37,7 +37,7 @@ from firmware_bridge.frames import (
     yaw_ned_to_world,
     yaw_world_to_ned,
 )
-from sim.px4_emulator.multirotor import Multirotor, MultirotorParams, PositionTarget
+from sim.px4_emulator.multirotor import Load, Multirotor, MultirotorParams, PositionTarget
 from sim.px4_emulator.params import INT32, ParamTable, apply_gains, wire_to_int
 
 # PX4 custom modes: (main, sub) -> custom_mode = main << 16 | sub << 24
@@ -214,14 +214,16 @@ class Px4Emulator:
         if f.shape != (3,) or not np.all(np.isfinite(f)):
             raise ValueError(f"external force must be a finite 3-vector, got {f_world!r}")
         with self._lock:
-            self.model.f_ext = f.copy()
+            self.model.set_load(f)
 
     def set_force_hook(
         self, hook: Callable[[float, np.ndarray, np.ndarray], np.ndarray] | None
     ) -> None:
         """Couple a world in lockstep: `hook(t, position, velocity)` (world frame, t monotonic)
-        is called before every physics step and returns the external force on the vehicle, N.
-        A non-finite or malformed force is dropped (counted) and the previous one kept."""
+        is called before every physics step and returns the object's load on the vehicle: a
+        force (N) or a `multirotor.Load` (a force and the added mass of an object the vehicle
+        holds rigidly, solved with the vehicle's own mass in the step). A non-finite or
+        malformed load is dropped (counted) and the previous one kept."""
         with self._lock:
             self._force_hook = hook
 
@@ -260,6 +262,7 @@ class Px4Emulator:
                 "position": m.position.copy(),
                 "velocity": m.velocity.copy(),
                 "acceleration": m.acceleration.copy(),
+                "load_n": m.f_load.copy(),  # the object's load felt in the last step
                 "quaternion": m.quaternion(),
                 "thrust_pct": m.thrust_pct,
                 "mode": self.mode,
@@ -452,10 +455,14 @@ class Px4Emulator:
             m.idle()
         if self._force_hook is not None:
             try:
-                f = np.asarray(self._force_hook(now, m.position.copy(), m.velocity.copy()),
-                               dtype=float)
-                if f.shape == (3,) and np.all(np.isfinite(f)):
-                    m.f_ext = f
+                out = self._force_hook(now, m.position.copy(), m.velocity.copy())
+                if isinstance(out, Load):
+                    f, ma = np.asarray(out.force, float), np.asarray(out.added_mass, float)
+                else:
+                    f, ma = np.asarray(out, dtype=float), np.zeros((3, 3))
+                if f.shape == (3,) and ma.shape == (3, 3) and np.all(np.isfinite(f)) and \
+                        np.all(np.isfinite(ma)):
+                    m.set_load(Load(f, ma))
                 else:
                     self.counters["bad_forces"] = self.counters.get("bad_forces", 0) + 1
             except Exception as e:  # noqa: BLE001 - a broken world must not stop the vehicle

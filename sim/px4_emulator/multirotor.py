@@ -1,10 +1,14 @@
 """A multirotor and its PX4-style cascaded controller, in the world frame {s} (z up).
 
 The plant: a rigid body of mass m driven by a collective thrust T along its body z axis
-(motor lag tau_motor, 0 <= T <= T_max), gravity, linear drag and an external force (the cable
-tension or the caging force of the object). The attitude loop is not simulated motor by motor:
-the body z axis follows the commanded thrust direction as a damped second-order system of
-natural frequency omega_att, which is the closed-loop bandwidth of PX4's attitude/rate loops.
+(motor lag tau_motor, 0 <= T <= T_max), gravity, linear drag and the object's load: an external
+force (a cable's tension) or, for a body that holds a point of the object rigidly (caging), a
+force that depends on the vehicle's own acceleration, f_ext - m_ext a (`Load`): the object's
+effective mass m_ext at that point joins the vehicle's, so the coupled step solves
+(m + m_ext) a = forces instead of iterating an explicit added-mass loop. The attitude loop is
+not simulated motor by motor: the body z axis follows the commanded thrust direction as a
+damped second-order system of natural frequency omega_att, which is the closed-loop bandwidth
+of PX4's attitude/rate loops.
 The position controller is PX4's: P on position, PID on velocity (acceleration output), velocity
 and acceleration feed-forward, tilt and thrust limits, anti-windup; the hover thrust is known
 (PX4 estimates it). Pure code: time comes in as the step size.
@@ -21,6 +25,20 @@ from firmware_bridge.frames import quat_to_matrix
 
 G = 9.80665
 EZ = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class Load:
+    """The object's load on a vehicle as an affine function of the vehicle's acceleration a
+    (world, SI): f = force - added_mass @ a. `added_mass` (3x3, kg) is the object's effective
+    mass where the vehicle holds it (zero for a cable, whose tension does not depend on a)."""
+
+    force: np.ndarray
+    added_mass: np.ndarray
+
+    def at(self, acceleration: np.ndarray) -> np.ndarray:
+        """The force (N) on a vehicle accelerating at `acceleration`."""
+        return self.force - self.added_mass @ np.asarray(acceleration, float)
 
 
 @dataclass
@@ -100,6 +118,8 @@ class Multirotor:
         self.thrust_sp = 0.0
         self.thrust_dir_sp = EZ.copy()
         self.f_ext = np.zeros(3)
+        self.m_ext = np.zeros((3, 3))  # the load's added mass (Load.added_mass)
+        self.f_load = np.zeros(3)  # the load felt in the last step: f_ext - m_ext a
         self.ground_z = float(self.position[2])
         self.on_ground = True
         self.vel_int = np.zeros(3)
@@ -162,6 +182,15 @@ class Multirotor:
         if math.isfinite(target.yaw):
             self.yaw_target = target.yaw
 
+    def set_load(self, load: Load | np.ndarray) -> None:
+        """The object's load for the next steps: a `Load`, or a plain force (N, world)."""
+        if isinstance(load, Load):
+            self.f_ext = np.asarray(load.force, float).copy()
+            self.m_ext = np.asarray(load.added_mass, float).copy()
+        else:
+            self.f_ext = np.asarray(load, float).copy()
+            self.m_ext = np.zeros((3, 3))
+
     def idle(self) -> None:
         """Disarmed or landed-and-idle: no thrust, level."""
         self.thrust_sp = 0.0
@@ -190,7 +219,10 @@ class Multirotor:
         self.thrust += (self.thrust_sp - self.thrust) * min(1.0, dt / p.tau_motor)
         f = (self.thrust * p.max_thrust_n) * self.z_axis + self.f_ext
         f = f - p.mass * G * EZ - p.drag_n_per_mps * self.velocity
-        acc = f / p.mass
+        if self.m_ext.any():  # (m + m_ext) a = f: the held object's effective mass, implicit
+            acc = np.linalg.solve(p.mass * np.eye(3) + self.m_ext, f)
+        else:
+            acc = f / p.mass
         # ground contact: the ground pushes back, and holds the vehicle while it is pressed down
         if self.position[2] <= self.ground_z + 1e-6 and acc[2] <= 0.0:
             self.on_ground = True
@@ -209,6 +241,7 @@ class Multirotor:
                 self.velocity[:] = 0.0
                 self.on_ground = True
         self.acceleration = acc
+        self.f_load = self.f_ext - self.m_ext @ acc
         # battery: electrical power ~ thrust^1.5 (momentum theory), scaled to hover power at 20 %
         if self.thrust > 0:
             power = p.hover_power_w * (self.thrust / 0.2) ** 1.5
