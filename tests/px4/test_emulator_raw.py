@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from firmware_bridge.frames import world_to_ned
 from sim.px4_emulator.emulator import MODES
+from sim.px4_emulator.multirotor import Load
 from sim.px4_emulator.params import INT32, REAL32, int_to_wire, wire_to_int
 
 pytestmark = pytest.mark.timeout(60)
@@ -230,3 +231,15 @@ def test_world_force_hook_loads_the_vehicle(make_emulator, raw_client) -> None:
     time.sleep(0.3)
     assert emu.counters["bad_forces"] > 10
     assert emu.snapshot()["position"][2] == pytest.approx(1.5, abs=0.05)
+    # a held object's load (a force and its effective mass) reaches the vehicle's step: the
+    # load it feels is the force less the added mass times its own acceleration
+    added = np.diag([0.15, 0.1, 0.0])
+    emu.set_force_hook(lambda t, p, v: Load(np.array([0.4, 0.0, 0.0]), added))
+    time.sleep(0.2)
+    s = emu.snapshot()
+    assert np.allclose(emu.model.m_ext, added)
+    assert np.allclose(s["load_n"], [0.4, 0, 0] - added @ s["acceleration"], atol=1e-9)
+    bad = emu.counters["bad_forces"]
+    emu.set_force_hook(lambda t, p, v: Load(np.zeros(3), np.eye(2)))  # malformed: dropped
+    time.sleep(0.2)
+    assert emu.counters["bad_forces"] > bad + 10

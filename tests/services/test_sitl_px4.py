@@ -165,9 +165,11 @@ def test_sitl_walks_20_steps_with_two_quadrotors(tmp_path: Path) -> None:
 
 
 def test_sitl_single_quad_caging_walks_20_steps(tmp_path: Path) -> None:
-    """single-quad-caging with one PX4 quadrotor (1.5 kg, C on its U-shaped end-effector):
-    take-off 1 m behind the object, onto C, >= 20 WALK steps, stop, raise, land; the object
-    never falls, the vehicle tracks within 10 cm rms and ends landed and disarmed."""
+    """single-quad-caging with one paper-class PX4 quadrotor (0.25 kg, 12.26 N, C on its
+    U-shaped end-effector, the object's load fed forward): take-off 1 m behind the object,
+    onto C, >= 20 WALK steps, stop, raise, land; the object never falls and rolls without
+    slipping, the vehicle tilts against the load (thrust above its 20 % of hovering), tracks
+    within 10 cm rms and ends landed and disarmed."""
     pytest.importorskip("mavsdk")
     from cli.commands.sitl import run_sitl
 
@@ -178,4 +180,6 @@ def test_sitl_single_quad_caging_walks_20_steps(tmp_path: Path) -> None:
     rb = rep["robots"]["quad0"]
     assert rb["type"] == "px4" and not rb["final_armed"] and not rb["final_in_air"]
     assert rb["tracking_error_m_rms"] < 0.10
+    assert 21.0 < rb["thrust_pct_mean"] < 30.0
+    assert rep["slip_ratio"] == pytest.approx(1.0, abs=0.02)
     assert _ended_landed(RunLog(tmp_path / "run.mcap"), "quad0")
