@@ -398,8 +398,13 @@ class SimService(ServiceBase):
                       c_spin=self._c_spin(obj), t0=0.0,
                       fall_nutation=math.radians(self.p.fall_nutation_deg))
         sensors = self._sensor_models(obj, 0.0)
-        return warm_up(world, tick_hz=self.tick_hz, max_steps=int(0.05 * self.p.rate_hz) + 2,
-                       sensors=sensors)
+        out = warm_up(world, tick_hz=self.tick_hz, max_steps=int(0.05 * self.p.rate_hz) + 2,
+                      sensors=sensors)
+        if self._emulated("px4"):  # a caging vehicle's load (coupling.caging_response)
+            from sim.px4_emulator.coupling import caging_response
+
+            caging_response(world.p, world.y, world.c_spin)
+        return out
 
     def setup(self) -> None:
         from planner.allocation import c_from_robots
