@@ -30,17 +30,18 @@ $(TOOLS): | $(STAMP)
 	fi
 	@touch $@
 
-# the flagship: dual-quad-cable, two PX4 quadrotors flown through MAVSDK against the PX4
-# emulator (take off, pre-tension, tip, swing up, walk 90 s, stop, raise, slacken, land;
-# ~150 s wall). The arm settings: `rockwalk sitl` (UR10 through ur_rtde) or
-# `rockwalk sitl --robot-type sim` (the emulator-free robot)
+# the flagship: the dual-quad-cable field deployment (docker/config/field-dual-quad-cable.toml)
+# in SITL, two PX4 quadrotors flown through MAVSDK against the PX4 emulator (take off,
+# pre-tension, tip, swing up, walk 90 s, stop, raise, slacken, land). The other settings:
+# `rockwalk sitl --setting S` (their UR10 arms through ur_rtde, or a PX4 quadrotor), or
+# `--robot-type sim` (the emulator-free robot)
 sitl: $(STAMP)
 	$(BIN)/rockwalk sitl --setting dual-quad-cable --duration 90 --out runs/sitl
 
 # Two runs: everything but the real-time SITL on two workers, then the SITL walk alone (it runs
 # the services in real time and must not share the cores with other tests).
 test: $(STAMP) $(TOOLS)
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not slow and not sitl"
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not slow and not sitl" --durations=10
 	$(BIN)/python -m pytest -q -m "sitl and not slow"
 
 # bench_*.py: a script's folder is first on Python's path, so no bench may be named like a

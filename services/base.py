@@ -24,7 +24,13 @@ from typing import Any
 from services.bus import Bus, open_session
 from services.config import Deployment, Service
 from services.messages import HealthMsg, Keys
-from services.sched import apply_priority, parse_priority
+from services.sched import (
+    RT_SHARE_MAX,
+    apply_priority,
+    guard_realtime,
+    parse_priority,
+    warm_up_priority,
+)
 
 log = logging.getLogger("rockwalk.service")
 
@@ -162,17 +168,28 @@ class ServiceBase:
             self.log.warning("kernel(s) compiled or loaded after ready (the warm-up misses "
                              "them): %s", ", ".join(late))
 
+    def _on_spin(self, why: str, demoted: int) -> None:
+        """A spin guard fired (services/sched.py): this process held a core at realtime."""
+        self.count("realtime_spins")
+        if demoted:
+            self.sched = f"normal (demoted from realtime: {why})"
+            self.log.warning("realtime spin: %s; %d thread(s) moved to the time-sharing class "
+                             "so the machine keeps running (a bug to report)", why, demoted)
+
     # --- lifecycle ---------------------------------------------------------------------------
     def run(self) -> int:
         # zenoh's callback threads need the GIL to enqueue: a short switch interval keeps a
         # busy main thread from delaying them by the default 5 ms (the bus latency's p99)
         sys.setswitchinterval(0.0005)
-        # at normal priority and before the session: compiling on a cold cache takes tens of
-        # seconds of CPU, which must not starve the machine nor delay the bus
+        # in the time-sharing class and before the session: compiling on a cold cache takes
+        # tens of seconds of CPU, which must not starve the machine nor delay the bus; but
+        # not at nice 0 either when the service will be realtime (warm_up_priority)
+        prio = getattr(self.svc, "priority", None)  # a hand-built Service may lack it
+        prio = prio or parse_priority("", self.kind)
+        warm_up_priority(prio)
         self.run_warm_up()
         # before the session opens: zenoh's threads inherit the scheduling policy
-        prio = getattr(self.svc, "priority", None)  # a hand-built Service may lack it
-        self.sched = apply_priority(prio or parse_priority("", self.kind))
+        self.sched = apply_priority(prio)
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self.request_stop)
             signal.signal(signal.SIGINT, self.request_stop)
@@ -189,6 +206,11 @@ class ServiceBase:
             self.log.info("ready (%s, pid %d, scheduling %s)", self.svc.backend or
                           self.svc.robot_type or self.kind, os.getpid(), self.sched)
             self.publish_health()
+            # armed once ready: a setup that computes for a second at realtime is no spin
+            if self.sched.startswith("realtime") and \
+                    threading.current_thread() is threading.main_thread():
+                guard_realtime(self._on_spin,
+                               share_max=None if self.kind == "sim" else RT_SHARE_MAX)
             self._loop()
         finally:
             self.state = "stopping"
@@ -211,15 +233,17 @@ class ServiceBase:
         q = self.queue
         while not self.stop_event.is_set():
             timeout = next_tick - time.monotonic()
-            if timeout > 0:
-                try:
-                    key, msg = q.get(timeout=timeout)
+            try:
+                # behind its ticks (a tick longer than the period) the service still takes
+                # its messages: a world a few ticks late would otherwise stop hearing the
+                # robots and drive C from their states of half a second ago
+                key, msg = q.get(timeout=timeout) if timeout > 0 else q.get_nowait()
+                self.handle(key, msg)
+                for _ in range(5000):  # bounded, so ticks are never starved
+                    key, msg = q.get_nowait()
                     self.handle(key, msg)
-                    for _ in range(5000):  # bounded, so ticks are never starved
-                        key, msg = q.get_nowait()
-                        self.handle(key, msg)
-                except queue.Empty:
-                    pass
+            except queue.Empty:
+                pass
             now = time.monotonic()
             if now >= next_tick:
                 self.tick(now)

@@ -27,6 +27,7 @@ air, battery, link, watchdog) go into RobotStateMsg.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import threading
 import time
@@ -65,7 +66,15 @@ class RobotService(ServiceBase):
         self.rejected = 0
 
     def _call(self, coro, timeout: float = 5.0) -> Any:
-        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(timeout)
+        """Run a backend coroutine on the robot's loop; a timeout names the call."""
+        name = getattr(coro, "__qualname__", "call")
+        fut = asyncio.run_coroutine_threadsafe(coro, self.loop)
+        try:
+            return fut.result(timeout)
+        except TimeoutError:
+            fut.cancel()
+            raise TimeoutError(f"{self.robot_id}: {name} did not finish within "
+                               f"{timeout:g} s") from None
 
     def backend_config(self) -> dict[str, Any]:
         cfg = dict(self.p.backend)
@@ -109,6 +118,8 @@ class RobotService(ServiceBase):
                 self._call(self.robot.connect(), timeout=60.0)
                 break
             except (RobotError, TimeoutError) as e:
+                with contextlib.suppress(Exception):  # a failed attempt releases its driver
+                    self._call(self.robot.close(), timeout=10.0)
                 if time.monotonic() > t_end:
                     raise
                 self.log.info("controller not reachable yet (%s); retrying", e)

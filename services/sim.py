@@ -86,6 +86,7 @@ class SimService(ServiceBase):
         self.emulators: dict[str, Any] = {}  # robot_id -> UR EmulatorProcess
         self._lock_file: Any = None
         self.t_wrench = 0.0
+        self._wrench_sum, self._wrench_n = np.zeros(3), 0
         self.t_ur_events = 0.0
         self._ur_events_seen: dict[str, int] = {}  # robot_id -> events already logged
         self.px4: dict[str, Any] = {}  # robot_id -> Px4Emulator (this process's threads)
@@ -118,20 +119,31 @@ class SimService(ServiceBase):
             why = ur_ports_busy(kw["host"])
             if why:
                 raise RuntimeError(f"cannot start the UR emulator of {svc.robot_id}: {why}")
-            emu = EmulatorProcess(**kw, nice=-5).start()
+            emu = EmulatorProcess(**kw, nice=-15).start()
             self.emulators[svc.robot_id] = emu
             self.log.info("UR controller emulator for %s on %s (%s, base %s)", svc.robot_id,
                           kw["host"], kw["model"], kw["base_position"])
 
     def _push_wrench(self, t: float) -> None:
-        """The object's force on each UR arm's TCP (world frame) to its emulator, 20 Hz."""
-        if not self.emulators or t < self.t_wrench:
+        """The object's force on each UR arm's TCP (world frame) to its emulator, 20 Hz: the
+        mean over the interval, as a force sensor reports it. One DAE step's value is not a
+        force an arm feels: C follows the robots' reported motion, and a velocity step in it
+        (a servo start) is an acceleration spike of ~100 m/s^2 for one step, 230 N in one
+        sample on a 1.8 kg object, which protective-stopped both arms; its impulse is kept."""
+        if not self.emulators:
             return
-        self.t_wrench = t + 0.05
         from planner.allocation import force_at_c
 
         w = self.world
-        f = np.asarray(force_at_c(w.obj, w.y[:5], w.y[5:], w.lam), float)
+        f = np.asarray(force_at_c(w.obj, w.y[:5], w.y[5:], w.lam_mean), float)
+        if np.all(np.isfinite(f)):
+            self._wrench_sum += f
+            self._wrench_n += 1
+        if t < self.t_wrench or not self._wrench_n:
+            return
+        self.t_wrench = t + 0.05
+        f = self._wrench_sum / self._wrench_n
+        self._wrench_sum, self._wrench_n = np.zeros(3), 0
         share = -f / len(self.robot_ids)  # the robots' force on the object, reversed
         for rid, emu in self.emulators.items():
             if rid in self.robot_ids and np.all(np.isfinite(share)):
@@ -408,6 +420,7 @@ class SimService(ServiceBase):
 
     def setup(self) -> None:
         from planner.allocation import c_from_robots
+        from planner.cables import stretch
         from services.layout import q_start, team
 
         self._start_ur()
@@ -424,13 +437,20 @@ class SimService(ServiceBase):
                                             taut=self.p.cables == "rigid", contact=g)[0],
                               float)
 
+        def stretch_of(positions: list[np.ndarray], c: np.ndarray) -> float:
+            """The cable invariant: how far C is beyond the held cables."""
+            if self.px4_load is not None:
+                return self.px4_load.stretch(positions, c)
+            return stretch(np.asarray(positions, float), tm.lengths, c)
+
         c_spin = self._c_spin(obj)
         if self.p.c_spin < 0:
             self.log.info("rolling resistance c_spin = %.4g N m s (loss %.3f per free step)",
                           c_spin, self.p.loss)
         self.world = World(obj, q_start(self.dep), c_of, dt=1.0 / self.p.rate_hz,
                            c_spin=c_spin, t0=time.monotonic(),
-                           fall_nutation=math.radians(self.p.fall_nutation_deg))
+                           fall_nutation=math.radians(self.p.fall_nutation_deg),
+                           cable_stretch=stretch_of if tm.cable else None)
         self._resume()
         self._start_px4(tm)
         self._start_sensors(obj)
@@ -489,7 +509,11 @@ class SimService(ServiceBase):
         # motion (World.history); beyond max_lag_s it pauses instead (its data stays usable)
         if now - w.t > self.p.max_lag_s:
             self.deadline_misses += 1
-            self.count("paused_ms", int((now - w.t - self.p.max_lag_s) * 1e3))
+            skipped = now - w.t - self.p.max_lag_s
+            self.count("paused_ms", int(skipped * 1e3))
+            if skipped > 0.1:  # a stall the robots' loops and the emulators will have seen
+                self.log.warning("world starved of CPU: %.0f ms of its motion skipped",
+                                 skipped * 1e3)
             w.t = now - self.p.max_lag_s
         if now - w.t > 2.0 / self.tick_hz:
             self.count("behind_ticks")
@@ -511,7 +535,8 @@ class SimService(ServiceBase):
                 source="sim", lam=_l(tr["lam"]), fell=tr["fell"], c_robots=_l(tr["c_robots"]),
                 t_pub=time.monotonic(), contact_path_m=tr["contact_path_m"],
                 rim_arc_m=tr["rim_arc_m"], constraint_residual_max=tr["constraint_residual_max"],
-                velocity_residual_max=tr["velocity_residual_max"], slide_m=tr["slide_m"]))
+                velocity_residual_max=tr["velocity_residual_max"], slide_m=tr["slide_m"],
+                cable_stretch_max_m=tr["cable_stretch_max_m"]))
         if t >= self.t_next["persist"]:
             self.t_next["persist"] = t + 0.05
             self._persist()

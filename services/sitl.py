@@ -12,7 +12,9 @@ else:
 - a mocap service's system: the world's mocap system (`system = "sitl"`, on a loopback port);
 - an IMU service's CAN interface: the world's IMU node on a socketcand link on loopback;
 - and the world itself (a `sim` service) from the setting's world file (sim/worlds/<setting>.toml:
-  the DAE, the sensor models, the emulated vehicles' physics), which holds only the world's keys.
+  the DAE, the sensor models, the emulated vehicles' physics), which holds only the world's keys;
+- the live server (a `viz` service, Foxglove's WebSocket protocol): the deployment's own, if it
+  has one, listens on loopback; `rockwalk sitl --live` adds one (or sets the port of its own).
 
 Every change is a `Substitution`, printed by `rockwalk sitl` and written to its report; a test
 checks, for every field file, that undoing them gives the field file back. `robot_type = "sim"`
@@ -32,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from planner.settings import SETTINGS  # noqa: F401 - re-exported: the settings SITL runs
+from services.sched import PriorityError, parse_priority
 
 ROOT = Path(__file__).resolve().parent.parent
 WORLD_DIR = ROOT / "sim" / "worlds"
@@ -119,10 +122,30 @@ def _set(raw: dict[str, Any], key: str, value: Any, subs: list[Substitution], wh
     subs.append(Substitution(key, copy.deepcopy(was), copy.deepcopy(value), why))
 
 
+def _below_chain(prio: str, services: dict[str, Any]) -> str:
+    """The world's `priority` from its world file, refused unless the whole realtime chain
+    preempts it (a world at the chain's level would delay it)."""
+    try:
+        p = parse_priority(prio, "sim")
+    except PriorityError as e:
+        raise SitlError(f"world.priority: {e}") from None
+    if p.policy == "realtime":
+        chain = [parse_priority(str(s.get("priority", "")), str(s.get("kind", ""))).level
+                 for s in services.values()
+                 if str(s.get("priority", "")).startswith("realtime")]
+        if chain and p.level >= min(chain):
+            raise SitlError(f"world.priority {prio}: must be below the realtime chain's "
+                            f"level {min(chain)}")
+    return str(p)
+
+
 def sitl_deployment(field: dict[str, Any], world: dict[str, Any], ports: Callable[[str], int],
-                    robot_type: str | None = None) -> tuple[dict[str, Any], list[Substitution]]:
+                    robot_type: str | None = None, live_port: int | None = None
+                    ) -> tuple[dict[str, Any], list[Substitution]]:
     """The SITL deployment of a field deployment (parsed TOML), with the world file's
-    `[world]` table, and every substitution made."""
+    `[world]` table, and every substitution made. `live_port`: run the live server on
+    127.0.0.1 at this port (0: a free one; `rockwalk sitl --live`); None: only the
+    deployment's own live server, if it has one, on loopback."""
     from firmware_bridge.robot import RobotError, robot_class
 
     if "world" not in world:
@@ -181,12 +204,35 @@ def sitl_deployment(field: dict[str, Any], world: dict[str, Any], ports: Callabl
             _set(out, f"services.{name}.params.options",
                  {"host": "127.0.0.1", "port": ports("tcp")}, subs,
                  "the world's IMU node on loopback")
-    sim = {"kind": "sim", "backend": "dae", "params": copy.deepcopy(wp)}
+    params = copy.deepcopy(wp)
+    prio = params.pop("priority", None)
+    sim = {"kind": "sim", "backend": "dae", "params": params}
+    if realtime and prio:  # the world file's class for it: below the chain (checked)
+        sim["priority"] = _below_chain(str(prio), services)
     _set(out, "services.sim", sim, subs, "the world: the 3D DAE and the device emulators")
+    _live(out, subs, live_port)
     # the router and the world first: the launcher starts services in file order
     out["services"] = {k: services[k] for k in (*ADDED, *[n for n in services
                                                          if n not in ADDED])}
     return out, subs
+
+
+def _live(out: dict[str, Any], subs: list[Substitution], live_port: int | None) -> None:
+    """The live server of a SITL run on loopback: the deployment's own (its host moved to
+    127.0.0.1, its port to `live_port` when given), or, with `live_port` given and none in the
+    deployment, one added on 127.0.0.1:live_port (0: a free port)."""
+    services = out["services"]
+    own = [n for n, s in services.items() if s.get("kind") == "viz"]
+    for name in own:
+        _set(out, f"services.{name}.params.host", "127.0.0.1", subs,
+             "the live server on loopback")
+        if live_port is not None:
+            _set(out, f"services.{name}.params.port", live_port, subs, "its port (--live-port)")
+    if live_port is not None and not own:
+        _set(out, "services.viz", {"kind": "viz"}, subs,
+             "--live: the live server (Foxglove's WebSocket protocol)")
+        _set(out, "services.viz.params.host", "127.0.0.1", subs, "on loopback")
+        _set(out, "services.viz.params.port", live_port, subs, "its port (--live-port)")
 
 
 def undo(sitl: dict[str, Any], subs: list[Substitution]) -> dict[str, Any]:

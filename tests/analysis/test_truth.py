@@ -31,6 +31,16 @@ def test_the_invariants_of_a_rolling_world_hold_and_a_sliding_one_is_caught():
     assert world_invariants([{"t_meas": 0.0, "q": [0] * 5}]) is None   # no invariants logged
 
 
+def test_a_world_whose_c_left_its_cables_is_caught():
+    rows = _truth()
+    assert world_invariants(rows)["cable_stretch_max_m"] == 0.0   # a world without cables
+    rows[50]["cable_stretch_max_m"] = 0.004   # within a cable's give: holds
+    assert world_invariants(rows)["invariants_ok"]
+    rows[120]["cable_stretch_max_m"] = 0.125  # C 12.5 cm beyond a 1 m cable
+    inv = world_invariants(rows)
+    assert inv["cable_stretch_max_m"] == pytest.approx(0.125) and not inv["invariants_ok"]
+
+
 def test_the_estimators_error_is_measured_against_the_truth_at_its_own_times():
     tr = _truth()
     rng = np.random.default_rng(0)
@@ -48,3 +58,24 @@ def test_the_estimators_error_is_measured_against_the_truth_at_its_own_times():
     assert acc["rms_psi_deg"] == pytest.approx(math.degrees(0.1 * 0.003), rel=0.05)  # 3 ms late
     assert acc["rms_G_m"] == pytest.approx(0.002, abs=3e-4)
     assert estimator_accuracy([], st) is None
+
+
+def test_the_estimator_is_judged_while_the_object_leans_only():
+    """Near upright the spin and the precession are one angle and G is anywhere on the base's
+    edge: an estimate that splits the angle otherwise there is not an error."""
+    tr = _truth()
+    for r in tr[100:]:
+        r["q"][3] = math.radians(2.0)              # stood up
+    st = []
+    for r in tr[5:-5:2]:
+        q = list(r["q"])
+        if r["q"][3] < 0.1:
+            q[2] += 1.0
+            q[4] -= 1.0                            # the same psi + phi, split another way
+        st.append({"t_meas": r["t_meas"], "q": q, "G": list(r["G"]), "valid": True})
+    acc = estimator_accuracy(tr, st)
+    assert acc["samples"] == len([r for r in tr[5:100:2]])
+    assert acc["rms_phi_deg"] < 1e-6 and acc["rms_psi_deg"] < 1e-6
+    for r in tr:
+        r["q"][3] = math.radians(2.0)
+    assert estimator_accuracy(tr, st) is None     # never leaning: nothing to judge
