@@ -18,30 +18,30 @@ from services.config import load_deployment
 def test_a_row_of_the_papers_table_runs_through_sitl(tmp_path):
     out = tmp_path / "table"
     r = subprocess.run([sys.executable, "-m", "cli.main", "table", "--sitl", "--rows",
-                        "fig9c-30", "--robot-type", "sim", "--duration", "25", "--out",
+                        "fig9c-20", "--robot-type", "sim", "--duration", "30", "--out",
                         str(out), "--json"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     doc = json.loads(r.stdout)
-    assert [x["name"] for x in doc["rows"]] == ["fig9c-30"]
+    assert [x["name"] for x in doc["rows"]] == ["fig9c-20"]
     row = doc["rows"][0]
     assert set(row) >= {"name", "paper", "ours", "ratio", "run"}
-    assert row["paper"] == dict(BY_NAME["fig9c-30"].paper)
+    assert row["paper"] == dict(BY_NAME["fig9c-20"].paper)
     assert row["outcome"] == "walked", row["outcome_reason"]
     mine = row["ours"]
-    # the row's experiment (nutation 30, amplitude 40), not the field file's (20, 25)
+    # the row's experiment (amplitude 40), not the field file's (25)
     assert mine["amplitude_deg"] == pytest.approx(40.0, abs=3.0)
     assert mine["steps"] >= 10 and mine["forward_per_step_cm"] > 0
     assert row["ratio"]["forward_per_step_cm"] == pytest.approx(
-        mine["forward_per_step_cm"] / 0.84)
+        mine["forward_per_step_cm"] / 1.07)
     assert row["invariants"]["slip_ratio"] == pytest.approx(1.0, abs=0.02)
-    run = tmp_path / "table" / "fig9c-30"
+    run = tmp_path / "table" / "fig9c-20"
     assert row["run"] == str(run)
     dep = load_deployment(run / "experiment.toml")
-    assert dep.gait_config().nutation == 30.0 and dep.deployment.setting == "single-arm-caging"
+    assert dep.gait_config().amplitude == 40.0 and dep.deployment.setting == "single-arm-caging"
     rep = json.loads((run / "report.json").read_text())
     assert rep["deployment"] == str(run / "experiment.toml") and rep["steps"] == mine["steps"]
     assert (run / "run.mcap").is_file()
     for f in ("table.json", "table.md", "table.png"):
         assert (out / f).is_file(), f
     assert json.loads((out / "table.json").read_text()) == doc
-    assert "| fig9c-30 |" in (out / "table.md").read_text()
+    assert "| fig9c-20 |" in (out / "table.md").read_text()
