@@ -78,11 +78,11 @@ ROWS: tuple[PaperRow, ...] = (
              _p(1.0, 41.2, 1.0, 120, 1.20), angle_deg=159.0),
     # Fig. 13(c): two quadrotors on a V of two cables, the 2.6 kg large-steel with add-on mass
     PaperRow("fig13c-90", "Fig. 13(c)", "dual-quad-cable", 55.0, 34.0,
-             _p(1.86, 34.0, 1.7, 123, 2.29, 25.9), angle_deg=90.0, duration_s=120.0,
-             note="large-steel (1.8 kg) without the paper's 0.8 kg add-on mass"),
+             _p(1.86, 34.0, 1.7, 123, 2.29, 25.9), angle_deg=90.0, object="large-steel-addon",
+             duration_s=120.0),
     PaperRow("fig13c-120", "Fig. 13(c)", "dual-quad-cable", 55.0, 34.0,
-             _p(2.05, 34.0, 2.8, 123, 2.52, 26.9), angle_deg=120.0, duration_s=120.0,
-             note="large-steel (1.8 kg) without the paper's 0.8 kg add-on mass"),
+             _p(2.05, 34.0, 2.8, 123, 2.52, 26.9), angle_deg=120.0, object="large-steel-addon",
+             duration_s=120.0),
 )
 BY_NAME = {r.name: r for r in ROWS}
 

@@ -87,6 +87,10 @@ PRESETS: dict[str, ObjectModel] = {
     o.name: o
     for o in (
         ObjectModel("large-steel", 1.80, 0.35, 1.5, 0.15, 0.29),
+        # the dual-quad experiment's object (Sec. VII-E): large-steel with an add-on mass, 2.6
+        # kg; where the paper fixed the add-on is not given: taken at the CM (the point-mass
+        # model's motion is then large-steel's, its forces 2.6 / 1.8 of them)
+        ObjectModel("large-steel-addon", 2.60, 0.35, 1.5, 0.15, 0.29),
         ObjectModel("medium-steel", 1.40, 0.225, 1.5, 0.11, 0.36),
         ObjectModel("small-steel", 1.00, 0.15, 1.5, 0.09, 0.40),
         ObjectModel("moai", 4350.0, 0.6, 3.0, 0.7, 1.5),

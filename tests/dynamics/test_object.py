@@ -58,3 +58,23 @@ def test_unknown_object_lists_presets():
         load_object("no-such-thing")
     with pytest.raises(ObjectError, match="does not exist"):
         load_object("/nonexistent/x.toml")
+
+
+def test_the_dual_quad_object_is_large_steel_with_its_add_on_mass_at_the_cm():
+    # Sec. VII-E: 2.6 kg; the point-mass model then rocks as large-steel does, and the force
+    # the robots hold at C (hence the vehicles' thrust) is 2.6 / 1.8 of large-steel's
+    import math
+
+    import numpy as np
+
+    from dynamics.object import PRESETS
+    from planner.allocation import static_force
+
+    heavy, base = PRESETS["large-steel-addon"], PRESETS["large-steel"]
+    assert heavy.mass == 2.6
+    assert (heavy.radius, heavy.apex_height, heavy.x_cm, heavy.z_cm) == (
+        base.radius, base.apex_height, base.x_cm, base.z_cm)
+    f_heavy, c_heavy, _ = static_force(heavy, math.radians(55.0))
+    f_base, c_base, _ = static_force(base, math.radians(55.0))
+    np.testing.assert_allclose(c_heavy, c_base, atol=1e-12)
+    np.testing.assert_allclose(f_heavy, f_base * 2.6 / 1.8, rtol=1e-9)
