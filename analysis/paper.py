@@ -22,9 +22,10 @@ RATIO_FIGURES = ("forward_per_step_cm", "amplitude_deg", "thrust_pct")
 class PaperRow:
     """One row of one of the paper's tables: `setting`'s field file with `nutation_deg`,
     `amplitude_deg` (the spin amplitude the paper's gait walked at, the setpoint here),
-    `angle_deg` (between the cables) and `object` changed; `paper`: the paper's figures
-    (FIGURES); `duration_s`: seconds of walking; `note`: where the row departs from the
-    paper's experiment."""
+    `angle_deg` (between the cables) and `object` changed, and where the experiment puts its
+    fixed-base robots, `backends` (robot service -> backend keys, e.g. `base_position`);
+    `paper`: the paper's figures (FIGURES); `duration_s`: seconds of walking (the paper's
+    step count or near it); `note`: where the row departs from the paper's experiment."""
 
     name: str
     figure: str
@@ -34,9 +35,10 @@ class PaperRow:
     paper: Mapping[str, float]
     angle_deg: float | None = None
     object: str = "large-steel"
-    duration_s: float = 90.0
+    duration_s: float = 150.0
     note: str = ""
     gait: Mapping[str, Any] = field(default_factory=dict)
+    backends: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def what(self) -> str:
         """The row in words: object, nutation, cables."""
@@ -68,21 +70,26 @@ ROWS: tuple[PaperRow, ...] = (
                _p(*FIG9C[("large-steel", nut)])) for nut in (20.0, 25.0, 30.0)),
     # Fig. 11(d): one quadrotor, U-shaped end-effector, lab floor
     PaperRow("fig11d-lab-30", "Fig. 11(d)", "single-quad-caging", 30.0, 40.0,
-             _p(1.4, 41.7, 16.6, 100, 1.36),
+             _p(1.4, 41.7, 16.6, 100, 1.36), duration_s=120.0,
              note="the paper's object is small-plastic, whose geometry it does not give: "
                   "large-steel here"),
-    # Fig. 12(e): two UR10 on a V of two cables, lab floor
+    # Fig. 12(e): two UR10 on a V of two cables, lab floor. Each base stands where its anchor's
+    # path is, relative to the base, the single arm's C path (docs/ur.md): the start anchor
+    # of the row's V (`rockwalk cables --nutation N --angle A`) plus the single-arm base's
+    # offset from its start C, (-0.7, 0.5, -0.51) m
     PaperRow("fig12e-acute", "Fig. 12(e)", "dual-arm-cable", 46.4, 40.0,
-             _p(0.8, 39.2, 0.6, 120, 0.98), angle_deg=76.8),
+             _p(0.8, 39.2, 0.6, 120, 0.98), angle_deg=76.8,
+             backends={"robot-arm0": {"base_position": [-1.321, -0.040, 1.092]},
+                       "robot-arm1": {"base_position": [-0.079, -0.040, 1.092]}}),
     PaperRow("fig12e-obtuse", "Fig. 12(e)", "dual-arm-cable", 29.8, 40.0,
-             _p(1.0, 41.2, 1.0, 120, 1.20), angle_deg=159.0),
+             _p(1.0, 41.2, 1.0, 120, 1.20), angle_deg=159.0,
+             backends={"robot-arm0": {"base_position": [-1.683, 0.679, 0.824]},
+                       "robot-arm1": {"base_position": [0.283, 0.679, 0.824]}}),
     # Fig. 13(c): two quadrotors on a V of two cables, the 2.6 kg large-steel with add-on mass
     PaperRow("fig13c-90", "Fig. 13(c)", "dual-quad-cable", 55.0, 34.0,
-             _p(1.86, 34.0, 1.7, 123, 2.29, 25.9), angle_deg=90.0, object="large-steel-addon",
-             duration_s=120.0),
+             _p(1.86, 34.0, 1.7, 123, 2.29, 25.9), angle_deg=90.0, object="large-steel-addon"),
     PaperRow("fig13c-120", "Fig. 13(c)", "dual-quad-cable", 55.0, 34.0,
-             _p(2.05, 34.0, 2.8, 123, 2.52, 26.9), angle_deg=120.0, object="large-steel-addon",
-             duration_s=120.0),
+             _p(2.05, 34.0, 2.8, 123, 2.52, 26.9), angle_deg=120.0, object="large-steel-addon"),
 )
 BY_NAME = {r.name: r for r in ROWS}
 
@@ -101,7 +108,8 @@ def pick(names: list[str] | None) -> list[PaperRow]:
 
 def row_deployment(field: Mapping[str, Any], row: PaperRow) -> dict[str, Any]:
     """The deployment of `row`: the field file's (as parsed TOML) with the row's object,
-    nutation, amplitude, cable angle and gait keys; every other key as the field runs it."""
+    nutation, amplitude, cable angle, gait keys and robot backend keys; every other key as
+    the field runs it."""
     dep = field.get("deployment", {})
     if dep.get("setting") != row.setting:
         raise ValueError(f"row {row.name} is a {row.setting} experiment, the deployment is "
@@ -116,6 +124,11 @@ def row_deployment(field: Mapping[str, Any], row: PaperRow) -> dict[str, Any]:
     g["nutation"] = row.nutation_deg
     g["amplitude"] = row.amplitude_deg
     g.update(row.gait)
+    for name, keys in row.backends.items():
+        svc = out.get("services", {}).get(name)
+        if svc is None:
+            raise ValueError(f"row {row.name} places {name}, which the deployment lacks")
+        svc.setdefault("params", {}).setdefault("backend", {}).update(copy.deepcopy(keys))
     return out
 
 

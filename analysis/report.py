@@ -675,6 +675,9 @@ def markdown(report: dict[str, Any], plots: list[str] | None = None) -> str:
         else:
             end = ("ok" if rb.get("final_ok", True) else "not ok") + (
                 f" ({rb['final_mode']})" if rb.get("final_mode") else "")
+        if "states" not in rb:  # named by the deployment, never heard on the bus
+            lines.append(f"| {rid} | 0 | - | - | - | - | never reported a state |")
+            continue
         lines.append(f"| {rid} | {rb['states']} | {rb['setpoints']} | {rb['holding_samples']} |"
                      f" {rb['rejected']} | {rb['travel_m']:.3f} | {end} |")
     for p in plots or []:

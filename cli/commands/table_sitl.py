@@ -29,7 +29,7 @@ def add_arguments(p) -> None:
     p.add_argument("--rows", nargs="+", choices=list(BY_NAME), metavar="ROW",
                    help=f"with --sitl: only these rows (of {', '.join(BY_NAME)})")
     number(p, "--duration", Range(0.0, 86400.0, "s", hi_in=True), default_text="each row's",
-           help="with --sitl: seconds of walking per row (90; Fig. 13(c): 120)")
+           help="with --sitl: seconds of walking per row (150; Fig. 11(d): 120)")
     p.add_argument("--out", default="runs/table", metavar="DIR",
                    help="with --sitl: the table's directory, a run directory per row in it")
     p.add_argument("--robot-type", default="as-configured", choices=ROBOT_TYPES,
@@ -70,8 +70,9 @@ def run(args) -> int:
             results.append(run_row(row, out / row.name, args.duration, args.robot_type,
                                    lambda f, t=task: bar.update(t, completed=f)))
             bar.update(task, completed=1.0)
+            # after every row: an interrupted table keeps the rows it ran
+            (out / "table.json").write_text(json.dumps({"rows": results}, indent=1) + "\n")
     doc = {"rows": results}
-    (out / "table.json").write_text(json.dumps(doc, indent=1) + "\n")
     (out / "table.md").write_text(markdown(results))
     plot(results, out / "table.png")
     if args.json:
@@ -118,6 +119,12 @@ def run_row(row, rowdir: Path, duration: float | None, robot_type: str,
     except CliError as e:
         return base | {"ours": None, "ratio": {}, "outcome": "error", "outcome_reason": str(e),
                        "invariants": {}}
+    except Exception as e:  # noqa: BLE001 - one row's failure must not lose the others
+        import traceback
+
+        (rowdir / "error.txt").write_text(traceback.format_exc())
+        return base | {"ours": None, "ratio": {}, "outcome": "error", "invariants": {},
+                       "outcome_reason": f"{type(e).__name__}: {e} ({rowdir / 'error.txt'})"}
     w = rep.get("world") or {}
     mine = ours(rep)
     counts = rep["outcome"] in OK_OUTCOMES

@@ -281,3 +281,12 @@ def test_a_torn_log_says_so_in_the_reason_and_in_the_table(tmp_path) -> None:
                         capture_output=True, text=True, timeout=120)
     d = json.loads(js.stdout)
     assert d["outcome"] == r["outcome"] and d["log_complete"] is False
+
+
+def test_the_report_of_a_run_whose_robot_never_spoke_is_written(tmp_path) -> None:
+    # a robot the deployment names but the log never heard (its service died in prepare:
+    # a base placed out of reach) still gets its line, and the report is written
+    r = outcome(tmp_path)
+    r["robots"]["arm9"] = {"type": "ur", "model": "ur10", "host": "127.0.0.9"}
+    md = markdown(r)
+    assert "| arm9 | 0 | - | - | - | - | never reported a state |" in md

@@ -31,7 +31,8 @@ def test_a_rows_deployment_is_its_field_file_with_the_experiment_changed(tmp_pat
     dep = row_deployment(field, row)
     changed = {k for k, v in _flatten(dep).items() if _flatten(field).get(k, object()) != v}
     allowed = {"deployment.name", "deployment.object", "gait.nutation", "gait.amplitude",
-               "deployment.team.angle_deg"}
+               "deployment.team.angle_deg"} | {
+        f"services.{n}.params.backend.{k}" for n, keys in row.backends.items() for k in keys}
     assert changed <= allowed, changed - allowed
     assert set(_flatten(field)) <= set(_flatten(dep))  # nothing of the field file dropped
     p = tmp_path / "experiment.toml"
@@ -93,3 +94,29 @@ def test_a_reports_figures_and_their_ratio_to_the_papers():
     arm = ours({"forward_per_step_m": 0.01, "robots": {"arm0": {"rejected": 0}}})
     assert arm["thrust_pct"] is None and "thrust_pct" not in ratios(BY_NAME["fig9c-20"].paper,
                                                                     arm)
+
+
+@pytest.mark.parametrize("name", ["fig12e-acute", "fig12e-obtuse"])
+def test_each_dual_arm_base_stands_where_its_anchor_walks_the_single_arms_path(tmp_path, name):
+    # the single arm's base was placed for its C path while walking (tests/services/
+    # test_sitl_ur.py checks the joint speeds along it); a dual-arm base at the same offset
+    # from its anchor while walking sees the same path, as the V translates with C
+    from dynamics.object import PRESETS
+    from planner.allocation import solve, static_force
+
+    single = load_deployment(field_file("single-arm-caging"))
+    (arm,) = single.robots()
+    obj = PRESETS[single.deployment.object]
+    _, c_single, _ = static_force(obj, math.radians(single.gait_config().nutation))
+    offset = [b - c for b, c in zip(arm.params.backend["base_position"], c_single, strict=True)]
+    row = BY_NAME[name]
+    p = tmp_path / "experiment.toml"
+    p.write_text(tomli_w.dumps(row_deployment(load_toml(field_file(row.setting), "x"), row)))
+    dep = load_deployment(p)
+    nut = math.radians(row.nutation_deg)
+    team = team_for_setting(row.setting, PRESETS[row.object], nut, **dep.deployment.team)
+    F, C, G = static_force(PRESETS[row.object], nut)
+    anchors, _ = solve(team, C, F, math.radians(dep.gait_config().heading), G)
+    for svc, anchor in zip(dep.robots(), anchors, strict=True):
+        rel = [b - a for b, a in zip(svc.params.backend["base_position"], anchor, strict=True)]
+        assert rel == pytest.approx(offset, abs=0.005), (svc.robot_id, rel, offset)
