@@ -65,26 +65,35 @@ FIG9C = {
     ("large-steel", 30.0): (0.84, 36.9, 0.6, 160, 1.34),
 }
 
+# Where a row's fixed-base arm stands: each base at the offset the single-arm field file's base
+# has from its C while walking, from its own C (caging) or anchor (cables) while walking, so
+# that the arm sees the path the single arm was placed for (docs/gait.md; checked by
+# tests/analysis/test_paper.py). Rows above nutation 20 start leaning at nutation - 10 deg
+# (the paper's "initial theta"): the tip-forward then stays as short as the field file's.
 ROWS: tuple[PaperRow, ...] = (
-    *(PaperRow(f"fig9c-{nut:.0f}", "Fig. 9(c)", "single-arm-caging", nut, 40.0,
-               _p(*FIG9C[("large-steel", nut)])) for nut in (20.0, 25.0, 30.0)),
+    # Fig. 9(c): one UR10, torus end-effector, lab floor
+    PaperRow("fig9c-20", "Fig. 9(c)", "single-arm-caging", 20.0, 40.0,
+             _p(*FIG9C[("large-steel", 20.0)])),
+    PaperRow("fig9c-25", "Fig. 9(c)", "single-arm-caging", 25.0, 40.0,
+             _p(*FIG9C[("large-steel", 25.0)]), gait={"upright": 15.0},
+             backends={"robot-arm0": {"base_position": [-0.7, 0.311, 0.85]}}),
+    PaperRow("fig9c-30", "Fig. 9(c)", "single-arm-caging", 30.0, 40.0,
+             _p(*FIG9C[("large-steel", 30.0)]), gait={"upright": 20.0},
+             backends={"robot-arm0": {"base_position": [-0.7, 0.302, 0.789]}}),
     # Fig. 11(d): one quadrotor, U-shaped end-effector, lab floor
     PaperRow("fig11d-lab-30", "Fig. 11(d)", "single-quad-caging", 30.0, 40.0,
              _p(1.4, 41.7, 16.6, 100, 1.36), duration_s=120.0,
              note="the paper's object is small-plastic, whose geometry it does not give: "
                   "large-steel here"),
-    # Fig. 12(e): two UR10 on a V of two cables, lab floor. Each base stands where its anchor's
-    # path is, relative to the base, the single arm's C path (docs/ur.md): the start anchor
-    # of the row's V (`rockwalk cables --nutation N --angle A`) plus the single-arm base's
-    # offset from its start C, (-0.7, 0.5, -0.51) m
+    # Fig. 12(e): two UR10 on a V of two cables, lab floor
     PaperRow("fig12e-acute", "Fig. 12(e)", "dual-arm-cable", 46.4, 40.0,
-             _p(0.8, 39.2, 0.6, 120, 0.98), angle_deg=76.8,
-             backends={"robot-arm0": {"base_position": [-1.321, -0.040, 1.092]},
-                       "robot-arm1": {"base_position": [-0.079, -0.040, 1.092]}}),
+             _p(0.8, 39.2, 0.6, 120, 0.98), angle_deg=76.8, gait={"upright": 36.4},
+             backends={"robot-arm0": {"base_position": [-1.321, -0.279, 1.092]},
+                       "robot-arm1": {"base_position": [-0.079, -0.279, 1.092]}}),
     PaperRow("fig12e-obtuse", "Fig. 12(e)", "dual-arm-cable", 29.8, 40.0,
-             _p(1.0, 41.2, 1.0, 120, 1.20), angle_deg=159.0,
-             backends={"robot-arm0": {"base_position": [-1.683, 0.679, 0.824]},
-                       "robot-arm1": {"base_position": [0.283, 0.679, 0.824]}}),
+             _p(1.0, 41.2, 1.0, 120, 1.20), angle_deg=159.0, gait={"upright": 19.8},
+             backends={"robot-arm0": {"base_position": [-1.683, 0.482, 0.824]},
+                       "robot-arm1": {"base_position": [0.283, 0.482, 0.824]}}),
     # Fig. 13(c): two quadrotors on a V of two cables, the 2.6 kg large-steel with add-on mass
     PaperRow("fig13c-90", "Fig. 13(c)", "dual-quad-cable", 55.0, 34.0,
              _p(1.86, 34.0, 1.7, 123, 2.29, 25.9), angle_deg=90.0, object="large-steel-addon"),

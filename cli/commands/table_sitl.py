@@ -108,11 +108,13 @@ def run_row(row, rowdir: Path, duration: float | None, robot_type: str,
     except (SitlError, ValueError) as e:
         raise CliError(f"row {row.name}: {e}") from None
     path = rowdir / "experiment.toml"
-    changes = (f"object {row.object}, nutation {row.nutation_deg:g}, amplitude "
-               f"{row.amplitude_deg:g}" + (f", angle_deg {row.angle_deg:g}" if row.angle_deg
-                                           else ""))
+    changes = [f"object {row.object}", f"nutation {row.nutation_deg:g}",
+               f"amplitude {row.amplitude_deg:g}"]
+    changes += [f"angle_deg {row.angle_deg:g}"] if row.angle_deg else []
+    changes += [f"{k} {v}" for k, v in row.gait.items()]
+    changes += [f"{n} {k} {v}" for n, keys in row.backends.items() for k, v in keys.items()]
     path.write_text(f"# `rockwalk table --sitl` row {row.name} ({row.figure}): {src} with "
-                    f"{changes}\n\n" + tomli_w.dumps(dep))
+                    f"{', '.join(changes)}\n\n" + tomli_w.dumps(dep))
     try:
         rep = run_sitl(str(path), None if robot_type == "as-configured" else robot_type,
                        duration or row.duration_s, rowdir, progress_cb=progress_cb)

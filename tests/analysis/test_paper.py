@@ -32,7 +32,8 @@ def test_a_rows_deployment_is_its_field_file_with_the_experiment_changed(tmp_pat
     changed = {k for k, v in _flatten(dep).items() if _flatten(field).get(k, object()) != v}
     allowed = {"deployment.name", "deployment.object", "gait.nutation", "gait.amplitude",
                "deployment.team.angle_deg"} | {
-        f"services.{n}.params.backend.{k}" for n, keys in row.backends.items() for k in keys}
+        f"services.{n}.params.backend.{k}" for n, keys in row.backends.items() for k in keys
+    } | {f"gait.{k}" for k in row.gait}
     assert changed <= allowed, changed - allowed
     assert set(_flatten(field)) <= set(_flatten(dep))  # nothing of the field file dropped
     p = tmp_path / "experiment.toml"
@@ -96,27 +97,71 @@ def test_a_reports_figures_and_their_ratio_to_the_papers():
                                                                     arm)
 
 
-@pytest.mark.parametrize("name", ["fig12e-acute", "fig12e-obtuse"])
-def test_each_dual_arm_base_stands_where_its_anchor_walks_the_single_arms_path(tmp_path, name):
+def _walking_c(obj, nutation_deg: float, upright_deg: float):
+    """C while walking in the world (the start C above the origin, the tip-forward rolling
+    the object about its fixed contact point) and the static force and points there in the
+    frame of `static_force` (C above the origin)."""
+    import numpy as np
+
+    from planner.allocation import static_force
+
+    F, C, G = static_force(obj, math.radians(nutation_deg))
+    _, _, g_up = static_force(obj, math.radians(upright_deg))
+    shift = np.array([0.0, abs(G[1]) - abs(g_up[1]), 0.0])
+    return C + shift, shift, F, C, G
+
+
+ARM_ROWS = [r.name for r in ROWS if "-arm-" in r.setting]
+
+
+@pytest.mark.parametrize("name", ARM_ROWS)
+def test_each_arm_base_stands_where_its_arm_walks_the_single_arms_path(tmp_path, name):
     # the single arm's base was placed for its C path while walking (tests/services/
-    # test_sitl_ur.py checks the joint speeds along it); a dual-arm base at the same offset
-    # from its anchor while walking sees the same path, as the V translates with C
+    # test_sitl_ur.py checks the joint speeds along it); every arm of a row stands at the same
+    # offset from its C (caging) or its anchor (cables, the V translating with C) while walking
     from dynamics.object import PRESETS
-    from planner.allocation import solve, static_force
+    from planner.allocation import solve
 
     single = load_deployment(field_file("single-arm-caging"))
     (arm,) = single.robots()
-    obj = PRESETS[single.deployment.object]
-    _, c_single, _ = static_force(obj, math.radians(single.gait_config().nutation))
+    g = single.gait_config()
+    c_single = _walking_c(PRESETS[single.deployment.object], g.nutation, g.upright)[0]
     offset = [b - c for b, c in zip(arm.params.backend["base_position"], c_single, strict=True)]
     row = BY_NAME[name]
     p = tmp_path / "experiment.toml"
     p.write_text(tomli_w.dumps(row_deployment(load_toml(field_file(row.setting), "x"), row)))
     dep = load_deployment(p)
-    nut = math.radians(row.nutation_deg)
-    team = team_for_setting(row.setting, PRESETS[row.object], nut, **dep.deployment.team)
-    F, C, G = static_force(PRESETS[row.object], nut)
-    anchors, _ = solve(team, C, F, math.radians(dep.gait_config().heading), G)
-    for svc, anchor in zip(dep.robots(), anchors, strict=True):
-        rel = [b - a for b, a in zip(svc.params.backend["base_position"], anchor, strict=True)]
+    gr = dep.gait_config()
+    obj = PRESETS[row.object]
+    c_walk, shift, F, C, G = _walking_c(obj, gr.nutation, gr.upright)
+    if row.setting.endswith("caging"):
+        points = [c_walk]
+    else:
+        team = team_for_setting(row.setting, obj, math.radians(gr.nutation),
+                                **dep.deployment.team)
+        points = list(solve(team, C, F, math.radians(gr.heading), G)[0] + shift)
+    for svc, point in zip(dep.robots(), points, strict=True):
+        rel = [b - a for b, a in zip(svc.params.backend["base_position"], point, strict=True)]
         assert rel == pytest.approx(offset, abs=0.005), (svc.robot_id, rel, offset)
+
+
+def test_the_dual_arm_field_file_stands_its_bases_by_the_same_rule():
+    # the rule the rows follow is the one the dual-arm field file was built by
+    from dynamics.object import PRESETS
+    from planner.allocation import solve
+
+    single = load_deployment(field_file("single-arm-caging"))
+    (arm,) = single.robots()
+    g = single.gait_config()
+    obj = PRESETS[single.deployment.object]
+    offset = [b - c for b, c in zip(arm.params.backend["base_position"],
+                                    _walking_c(obj, g.nutation, g.upright)[0], strict=True)]
+    dep = load_deployment(field_file("dual-arm-cable"))
+    gd = dep.gait_config()
+    _, shift, F, C, G = _walking_c(obj, gd.nutation, gd.upright)
+    team = team_for_setting("dual-arm-cable", obj, math.radians(gd.nutation),
+                            **dep.deployment.team)
+    anchors = solve(team, C, F, math.radians(gd.heading), G)[0] + shift
+    for svc, a in zip(dep.robots(), anchors, strict=True):
+        rel = [b - x for b, x in zip(svc.params.backend["base_position"], a, strict=True)]
+        assert rel == pytest.approx(offset, abs=0.005)
