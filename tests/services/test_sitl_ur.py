@@ -47,12 +47,13 @@ def test_ur_deployment_starts_c_inside_the_workspace_and_the_edge_lies_ahead() -
 
 
 def test_ur_deployment_rocks_c_where_the_arm_moves_it_with_joint_speed_to_spare() -> None:
-    """Up to the edge, the sideways rocking of C (up to ~0.7 m/s with the shaped target)
-    needs less than 70 % of any joint's speed limit on the branch the arm starts on, and the
-    walk's own direction (tip-forward, nutation corrections, <= 0.3 m/s) less than 40 %: the
-    base stands where the rocking is mostly radial with a bent arm (at the former base,
-    beside the path at shoulder height, the elbow needed ~1 of its limit per 0.7 m/s and the
-    servo's overshoot tripped protective stops)."""
+    """Up to the edge, C's motion at the deployment's 40 deg with the model's tilts (measured
+    in SITL: sideways within [-0.25, 0.04] m at up to 0.8 m/s, along the walk up to 0.75 m/s)
+    needs at most 0.85 of any joint's speed limit on the branch the arm starts on, and the
+    worst lies where C passes the base (y ~ 0.5 m); over the first and last 0.3 m of the walk
+    less than 0.7. The servo stream keeps to 0.7 of the limits (servo_speed_frac), so the arm
+    lags the short peaks by millimetres instead of tripping a protective stop. At the former
+    base, beside the path at shoulder height, the elbow needed ~1 of its limit per 0.7 m/s."""
     from firmware_bridge import ur_kinematics as K
     from firmware_bridge.robot import create_robot
     from firmware_bridge.robots.ur import base_to_world
@@ -67,22 +68,20 @@ def test_ur_deployment_rocks_c_where_the_arm_moves_it_with_joint_speed_to_spare(
     q = HOME_Q.copy()
     for s in np.linspace(0.0, 1.0, 25):
         q = robot.solve(home + s * (start - home), q)
-    worst_x = worst_y = 0.0
-    for y in np.arange(0.0, 1.1, 0.05):
-        for x in (-0.22, 0.0, 0.05):
+    worst: dict[float, float] = {}
+    for y in np.round(np.arange(0.0, 1.11, 0.05), 2):
+        for x in (-0.25, -0.1, 0.0, 0.04):
             for z in (1.41, 1.50):
                 qp = robot.solve(np.array([x, y, z]), q)
                 j = K.jacobian(robot.model, qp, robot.tcp)
-                for v, worst in (((0.7, 0, 0), "x"), ((0, 0.3, 0), "y")):
+                for v in ((0.8, 0, 0), (0, 0.75, 0)):
                     qd = np.linalg.lstsq(j, np.array([*v, 0.0, 0.0, 0.0]), rcond=None)[0]
                     r = float(np.max(np.abs(qd) / np.asarray(robot.model.qd_max)))
-                    if worst == "x":
-                        worst_x = max(worst_x, r)
-                    else:
-                        worst_y = max(worst_y, r)
-            q = robot.solve(np.array([0.0, y, 1.41]), q)
-    assert worst_x < 0.7, worst_x
-    assert worst_y < 0.4, worst_y
+                    worst[y] = max(worst.get(y, 0.0), r)
+        q = robot.solve(np.array([0.0, y, 1.41]), q)
+    assert max(worst.values()) < 0.85, worst
+    ends = [r for y, r in worst.items() if y <= 0.3 or y >= 0.8]
+    assert max(ends) < 0.7, worst
 
 
 @pytest.mark.slow
@@ -142,7 +141,8 @@ def test_sitl_walks_30_steps_with_a_ur10_and_stops_at_the_workspace_edge(tmp_pat
     assert rep["steps"] >= 30 and not rep["fell"]
     ref = _closed_loop_forward_per_step(CONFIG)
     assert 0.7 < rep["forward_per_step_m"] / ref < 1.4, (rep["forward_per_step_m"], ref)
-    assert abs(rep["amplitude_deg_mean"] - 25.0) < 3.0
+    amplitude = load_deployment(CONFIG).gait_config().amplitude
+    assert abs(rep["amplitude_deg_mean"] - amplitude) < 3.0
     assert rep["robots"]["arm0"]["tracking_error_m_rms"] < 0.015
     assert rep["robots"]["arm0"]["rejected"] == 0
     assert "ABORT" not in rep["phases"]
