@@ -55,11 +55,14 @@ class RobotState:
 
 @dataclass
 class Limits:
-    """Geofence (axis-aligned box, world frame) and speed limit of one robot."""
+    """Geofence (axis-aligned box, world frame), speed and acceleration limits of one robot
+    (a setpoint's acceleration is the firmware's feed-forward: beyond what the robot can make
+    it is a fault upstream, never a command)."""
 
     fence_min: np.ndarray = field(default_factory=lambda: np.full(3, -np.inf))
     fence_max: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
     max_speed: float = math.inf
+    max_accel: float = math.inf
 
     def check(self, sp: Setpoint) -> None:
         """Raise SetpointRejected unless the setpoint is finite, inside the fence and the speed
@@ -77,12 +80,22 @@ class Limits:
         speed = float(np.linalg.norm(sp.velocity))
         if speed > self.max_speed:
             raise SetpointRejected(f"setpoint speed {speed:.3f} m/s exceeds {self.max_speed} m/s")
+        accel = float(np.linalg.norm(sp.acceleration))
+        if accel > self.max_accel:
+            raise SetpointRejected(f"setpoint acceleration {accel:.1f} m/s^2 exceeds "
+                                   f"{self.max_accel:g} m/s^2")
+
+
+def _limit_or_none(v: Any) -> float:
+    """A limit from config: a positive number, else (absent, 0, negative) no limit."""
+    x = float(v or 0.0)
+    return x if x > 0 else math.inf
 
 
 Ports = Callable[[str], int]  # ("udp" | "tcp") -> a free port on 127.0.0.1
 # backend keys of every robot: its limits, and how long its service waits for it at start
-COMMON_KEYS = frozenset({"fence_min", "fence_max", "max_speed", "connect_timeout_s",
-                         "prepare_timeout_s"})
+COMMON_KEYS = frozenset({"fence_min", "fence_max", "max_speed", "max_accel",
+                         "connect_timeout_s", "prepare_timeout_s"})
 
 
 class Robot(ABC):
@@ -118,6 +131,7 @@ class Robot(ABC):
             fence_min=np.asarray(config.get("fence_min", [-np.inf] * 3), dtype=float),
             fence_max=np.asarray(config.get("fence_max", [np.inf] * 3), dtype=float),
             max_speed=float(config.get("max_speed", math.inf)),
+            max_accel=_limit_or_none(config.get("max_accel")),
         )
 
     @abstractmethod

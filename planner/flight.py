@@ -58,6 +58,12 @@ class FlightConfig:
     max_speed: float = 2.0
     vehicle_mass_kg: float = 0.0
     feedforward: str = "planned"
+    # the largest acceleration fed forward (m/s^2): the feed-forward balancing a leaning
+    # object's load on a 0.25 kg vehicle peaks at ~20 m/s^2, and the vehicle can make at most
+    # its thrust over its mass (12.3 N / 0.25 kg = 49 m/s^2); a diverged object estimate (its
+    # force at C hundreds of N) fed forward unbounded flies the vehicles off at full tilt,
+    # bounded it leaves them within max_accel / (MPC_XY_P MPC_XY_VEL_P_ACC) of their targets
+    max_accel: float = 30.0
 
     # feedforward: "planned" feeds the allocation's planned tension while the vehicle is
     # measured at its cable's length from the planned C; "measured" feeds the load of the
@@ -79,6 +85,8 @@ class FlightConfig:
         if self.feedforward not in ("planned", "measured"):
             raise ValueError(f"feedforward must be 'planned' or 'measured', got "
                              f"{self.feedforward!r}")
+        if not (self.max_accel > 0):  # inf: unbounded
+            raise ValueError(f"max_accel must be > 0 m/s^2, got {self.max_accel}")
         if not (math.isfinite(self.abort_hold_s) and self.abort_hold_s >= 0):
             raise ValueError(f"abort_hold_s must be >= 0 s, got {self.abort_hold_s}")
 
@@ -182,6 +190,7 @@ class FlightPlan:
     t_abort: float | None = None
     _catch: dict[str, _Catch] = field(default_factory=dict)
     _last: dict[str, tuple[float, np.ndarray]] = field(default_factory=dict)
+    accel_clipped: int = 0  # targets whose acceleration was bounded to config.max_accel
 
     def __post_init__(self) -> None:
         if len(self.ids) != len(self.lengths):
@@ -343,6 +352,10 @@ class FlightPlan:
                 pos = pos + (1.0 - h) * ct.offset
                 vel = vel - dh / self.config.catch_s * ct.offset
             pos, vel = self._limit(rid, t, pos, vel)
+            a = float(np.linalg.norm(acc))
+            if a > self.config.max_accel:  # counted: the planner's health says how often
+                acc = acc * (self.config.max_accel / a)
+                self.accel_clipped += 1
             out[rid] = (pos, vel, acc)
         return out
 

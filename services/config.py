@@ -129,6 +129,7 @@ class RobotParams(_S):
     fence_min: list[float] = msgspec.field(default_factory=lambda: [-50.0, -50.0, 0.0])
     fence_max: list[float] = msgspec.field(default_factory=lambda: [50.0, 50.0, 10.0])
     max_speed: float = 3.0
+    max_accel: float = 0.0  # m/s^2, a setpoint's acceleration beyond it is refused; 0: none
     backend: dict[str, Any] = msgspec.field(default_factory=dict)
 
 

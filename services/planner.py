@@ -359,9 +359,16 @@ class PlannerService(ServiceBase):
         fl = self.flight
         fl.on_gait(now, str(self.gait.phase))
         loads, c_acc = fl.feedforward(state.C, state.G, force, c.acceleration, self.robot_pos)
+        clipped = fl.accel_clipped
         out = fl.targets(now, c.position, {tg.id: (tg.position, tg.velocity) for tg in targets},
                          self.robot_pos, {tg.id: tg.tension_n for tg in targets},
                          c_acceleration=c_acc, loads=loads)
+        if fl.accel_clipped > clipped:
+            self.count("ff_accel_clipped", fl.accel_clipped - clipped)
+            if clipped == 0:
+                self.log.warning("a vehicle's acceleration feed-forward exceeded %.0f m/s^2 "
+                                 "(the object estimate's force at C: %s N); bounded",
+                                 fl.config.max_accel, np.round(force, 1).tolist())
         if self.start_pending and fl.phase == "TAUT":
             self.start_pending = False
             why = self.not_ready()

@@ -81,6 +81,7 @@ class RobotService(ServiceBase):
         cfg.setdefault("fence_min", self.p.fence_min)
         cfg.setdefault("fence_max", self.p.fence_max)
         cfg.setdefault("max_speed", self.p.max_speed)
+        cfg.setdefault("max_accel", self.p.max_accel)
         if not self.caps.emulator:  # a robot model in this process: where it is persists
             cfg.setdefault("state_file", str(self.dep.run_dir / f"robot-{self.robot_id}.json"))
             if "initial_position" not in cfg:

@@ -205,3 +205,31 @@ def test_feedforward_inputs_follow_the_config() -> None:
     assert set(loads) == set(want) and all(np.allclose(loads[k], want[k]) for k in want)
     assert any(np.linalg.norm(v) > 0 for v in loads.values()) and np.allclose(acc, a_c)
     assert plan(vehicle_mass_kg=0.25).feedforward(C, G, F, a_c, meas) == (None, None)
+
+
+def test_a_diverged_object_estimate_never_feeds_a_vehicle_more_than_max_accel() -> None:
+    # a SITL run's estimate diverged mid-walk: its force at C reached hundreds of N, the
+    # feed-forward -274 m/s^2, and both 0.25 kg vehicles flew off in OFFBOARD. Bounded, each
+    # target keeps the direction of its feed-forward and at most max_accel; a normal load
+    # (the object leaning on its cables) passes unchanged
+    fl = plan(vehicle_mass_kg=0.25, pretension_s=1.0, feedforward="measured")
+    fl.pretension(0.0)
+    fl.targets(1.5, C, TAUT, {})
+    meas = {rid: v[0] for rid, v in TAUT.items()}
+    g_hat = np.array([0.0, 0.6, 0.8])
+    normal = fl.targets(2.0, C, TAUT, meas, c_acceleration=np.zeros(3),
+                        loads=fl.loads(C, np.array([0.0, -1.2, 1.9]), g_hat, meas))
+    assert fl.accel_clipped == 0
+    assert all(0 < np.linalg.norm(v[2]) < 30.0 for v in normal.values())
+    F = np.array([-40.0, 15.0, 60.0])  # a diverged estimate's force at C
+    loads = fl.loads(C, F, g_hat, meas)
+    raw = {rid: -loads[rid] / 0.25 for rid in TAUT}
+    assert max(np.linalg.norm(a) for a in raw.values()) > 100.0
+    out = fl.targets(2.1, C, TAUT, meas, c_acceleration=np.zeros(3), loads=loads)
+    for rid, (_, _, acc) in out.items():
+        assert np.linalg.norm(acc) <= 30.0 + 1e-9
+        if np.linalg.norm(raw[rid]) > 30.0:
+            assert np.allclose(acc / np.linalg.norm(acc), raw[rid] / np.linalg.norm(raw[rid]))
+    assert fl.accel_clipped == sum(np.linalg.norm(a) > 30.0 for a in raw.values()) > 0
+    with pytest.raises(ValueError, match="max_accel"):
+        FlightConfig(max_accel=0.0).validate()

@@ -55,6 +55,17 @@ def test_sim_backend_lag_converges_and_limits_reject():
                     Setpoint(position=np.array([5.0, 0, 1.0]))):
             with pytest.raises(SetpointRejected):
                 await r.send(bad)
+        # an acceleration feed-forward beyond the robot's max_accel is refused; 0: none
+        fast = create_robot("sim", "b", {"initial_position": [0.0, 0.0, 1.0],
+                                         "max_accel": 40.0})
+        huge = Setpoint(position=np.array([0.0, 0.0, 1.0]),
+                        acceleration=np.array([-274.5, 66.0, 9.0]))
+        with pytest.raises(SetpointRejected, match=r"acceleration 282.5 m/s\^2 exceeds 40 "):
+            fast.limits.check(huge)
+        fast.limits.check(Setpoint(position=np.array([0.0, 0.0, 1.0]),
+                                   acceleration=np.array([15.0, 10.0, 5.0])))
+        create_robot("sim", "c", {"initial_position": [0.0, 0.0, 1.0],
+                                  "max_accel": 0}).limits.check(huge)
         await r.hold()
         s3 = await r.state()
         await asyncio.sleep(0.05)
