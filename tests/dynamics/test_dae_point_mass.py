@@ -177,7 +177,7 @@ def test_batch_steps_each_object_like_rk4_run():
                   for i, o in enumerate(objs)])
     P = np.array([o.params for o in objs])
     R = np.array([integrate.held_ref(o, y) for o, y in zip(objs, Y, strict=True)])
-    cs = np.array([0.0, 0.1, 0.3, 0.05]) * P[:, 0]
+    cs = np.resize([0.0, 0.1, 0.3, 0.05], len(objs)) * P[:, 0]  # a rolling loss per object
     dt, n = 1e-3, 300
     Yb = Y.copy()
     dae.rk4_batch(Yb, P, R, cs, dt, n)
