@@ -155,8 +155,8 @@ STOP_EXTEND_S = 15.0     # by this much past each new low of the step energy
 def wait_stopped(session, emit_line) -> dict:
     """Until the gait is back in IDLE (or ABORT) after a stop. STOP may take long when its
     tilts no longer take energy out and the rolling loss alone damps the rocking: while each
-    new low of the step energy is 5 % under the last, the wait goes on (STOP_EXTEND_S past
-    it, up to STOP_WAIT_MAX_S),
+    new low of the step energy is 5 % under the last, and while the object is being raised,
+    the wait goes on (STOP_EXTEND_S past it, up to STOP_WAIT_MAX_S),
     with a progress line every 10 s. Returns the planner's last status."""
     from services.bus import call
     from services.messages import Keys
@@ -167,6 +167,8 @@ def wait_stopped(session, emit_line) -> dict:
         st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
         if st.get("phase") in ("IDLE", "ABORT"):
             break
+        if st.get("phase") == "RAISE":  # a few seconds from IDLE: never cut it short
+            deadline = min(t0 + STOP_WAIT_MAX_S, max(deadline, now + STOP_EXTEND_S))
         e = st.get("energy")
         if isinstance(e, (int, float)) and e < 0.95 * best:
             best, e0 = e, e0 if e0 is not None else e

@@ -99,3 +99,25 @@ def test_sitl_waits_for_a_slow_stop_while_the_rocking_dies_down(client, monkeypa
         assert st["phase"] == "IDLE" and 2.9 < took < 4.5
     else:
         assert st["phase"] == "STOP" and 0.9 < took < 2.0
+
+
+def test_sitl_does_not_give_up_on_a_stop_while_the_object_is_raised(client, monkeypatch):
+    """A STOP that ends just before the wait would: the wait goes on through RAISE (a few
+    seconds) to IDLE, instead of leaving the gait in RAISE and the run judged aborted."""
+    from cli.commands import sitl
+
+    monkeypatch.setattr(sitl, "STOP_WAIT_S", 1.0)
+    monkeypatch.setattr(sitl, "STOP_EXTEND_S", 1.0)
+    monkeypatch.setattr(sitl, "STOP_WAIT_MAX_S", 6.0)
+    planner = client("planner")
+    t0 = time.monotonic()
+
+    def on_query(q):
+        t = time.monotonic() - t0
+        phase = "STOP" if t < 0.8 else ("RAISE" if t < 2.5 else "IDLE")
+        reply_json(q, {"ok": True, "phase": phase, "energy": 0.1})  # no damping to see
+
+    planner.queryable("rw/1/ctl/planner/status", on_query)
+    time.sleep(0.3)
+    st = sitl.wait_stopped(client("sitl").session, [].append)
+    assert st["phase"] == "IDLE", st
