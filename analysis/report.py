@@ -340,9 +340,13 @@ def analyse(path: str | Path) -> dict[str, Any]:
     steps = len(walk_steps)
     guidance = None
     stall = None
+    friction_peak: float | None = None  # every incarnation's largest |f_t|/f_n judged at G
     reasons: list[str] = []
     for st in log.status:
         d = st.get("data", {})
+        fp = d.get("friction_peak")
+        if isinstance(fp, (int, float)) and math.isfinite(fp):
+            friction_peak = max(friction_peak or 0.0, float(fp))
         if d.get("guidance"):
             guidance = d["guidance"]
         if d.get("stall") and stall is None:
@@ -410,6 +414,7 @@ def analyse(path: str | Path) -> dict[str, Any]:
         "swing_up_amplitude_deg_max": float(np.degrees(max(swing))) if swing else None,
         "amplitude_setpoint_deg": last_status.get("amplitude_setpoint_deg"),
         "stall": stall,
+        "friction_peak": friction_peak,
         "energy_osc_mean_j": float(e_osc[walk].mean()) if walk.any() else 0.0,
         "energy_desired_j": last_status.get("energy_desired") if last_status else None,
         "phases": phases,
@@ -638,6 +643,9 @@ def markdown(report: dict[str, Any], plots: list[str] | None = None) -> str:
               f"(desired {r['energy_desired_j']})",
               f"- phases: {' -> '.join(str(p) for p in r['phases'])}",
               f"- abort reasons: {r['abort_reasons'] or 'none'}",
+              "- friction at G, as the planner judged it: "
+              + (f"|f_t|/f_n at most {r['friction_peak']:.2f}"
+                 if r.get("friction_peak") is not None else "not judged"),
               f"- decode errors: {r['decode_errors']}; log complete: {r['log_complete']}; "
               f"motion from {r['motion_source']}"]
     w = r.get("world")

@@ -85,6 +85,15 @@ class Limits:
             raise SetpointRejected(f"setpoint acceleration {accel:.1f} m/s^2 exceeds "
                                    f"{self.max_accel:g} m/s^2")
 
+    def outside(self, position: np.ndarray) -> float:
+        """How far (m) a measured position lies outside the fence: 0 inside it, inf when the
+        position is not a finite 3-vector."""
+        p = np.asarray(position, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            return math.inf
+        excess = np.maximum(self.fence_min - p, 0.0) + np.maximum(p - self.fence_max, 0.0)
+        return float(np.linalg.norm(np.nan_to_num(excess, posinf=0.0)))
+
 
 def _limit_or_none(v: Any) -> float:
     """A limit from config: a positive number, else (absent, 0, negative) no limit."""

@@ -46,6 +46,7 @@ from planner.trajectory import CTrajectory, Move, min_jerk_duration
 from planner.wrench import contact_force_at_g, friction_usage, lateral_limits, tilt_frame
 
 PHASES = ("IDLE", "TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE", "ABORT")
+_MOVING = ("TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE")
 # steps over which the contact point's walk gives the direction of travel
 TRAVEL_WINDOW = 8
 # standard errors by which a point's fitted walk must stand out to count as its travel
@@ -110,7 +111,9 @@ class GaitConfig:
     # vertical splits arbitrarily between precession and spin (an estimate's phi wanders there)
     spin_min_nutation: float = 8.0
     stale_after: float = 0.25         # state older than this at sample time -> ABORT (s)
-    slip_time: float = 0.06           # slip or lift-off must last this long to ABORT (s)
+    # slip or lift-off must last this long to ABORT (s): judged on the estimate, so about
+    # eight judgements at a 100 Hz state, not one noisy stretch of it
+    slip_time: float = 0.15
     # the height of C in the samples: "contact" C on the sphere about G through the measured C
     # (its height follows the planned horizontal motion, as for a robot holding C rigidly);
     # "measured" the height last measured, with zero vertical rate (C's height left free)
@@ -249,6 +252,7 @@ class Gait:
         self._c_z = float(np.asarray(c0, float)[2])
         self._pivot: tuple[np.ndarray, float] | None = None  # (G, |GC|) of the last state
         self._slip_since: float | None = None
+        self.friction_peak = 0.0  # the most |f_t|/f_n judged at G while the gait moved
         self._last_extreme = 0.0
         self._tip_done_at = math.inf
         self._phase_since = 0.0
@@ -352,6 +356,7 @@ class Gait:
             "reasons": list(self.reasons),
             "amplitude_setpoint_deg": float(self.cfg.amplitude),
             "stall": dict(self.stall) if self.stall else None,
+            "friction_peak": self.friction_peak,
         }
 
     def sample(self, t: float) -> CSample:
@@ -446,11 +451,15 @@ class Gait:
             y = np.concatenate([state.q, state.qd]).astype(float)
             fg = contact_force_at_g(self.obj, y, ref)
             usage = friction_usage(fg)
+            if math.isfinite(usage) and self._phase in _MOVING:
+                self.friction_peak = max(self.friction_peak, usage)
             bad = None
             if fg[2] <= 0:
                 bad = f"lift-off at G (normal force {fg[2]:.2f} N)"
             elif usage > cfg.friction:
-                bad = f"slip at G (|f_t|/f_n = {usage:.2f} > mu = {cfg.friction})"
+                bad = (f"slip at G (|f_t|/f_n = {usage:.2f} > mu = {cfg.friction}; nutation "
+                       f"{math.degrees(state.theta):.1f} deg, spin {math.degrees(state.phi):.1f}"
+                       f" deg, C's planned acceleration {math.hypot(a[0], a[1]):.1f} m/s^2)")
             if bad is None:
                 self._slip_since = None
             else:

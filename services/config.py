@@ -130,6 +130,9 @@ class RobotParams(_S):
     fence_max: list[float] = msgspec.field(default_factory=lambda: [50.0, 50.0, 10.0])
     max_speed: float = 3.0
     max_accel: float = 0.0  # m/s^2, a setpoint's acceleration beyond it is refused; 0: none
+    # a robot measured this far (m) outside its fence is finished (a vehicle lands, an arm
+    # stops) and ignores setpoints: whatever drove it out is upstream of the fence's checks
+    fence_breach_m: float = 0.5
     backend: dict[str, Any] = msgspec.field(default_factory=dict)
 
 

@@ -64,6 +64,9 @@ class RobotService(ServiceBase):
         self.last_sp_recv = 0.0
         self.watchdog = "idle"  # idle | tracking | hold | finished
         self.rejected = 0
+        if not self.p.fence_breach_m > 0:
+            raise ValueError(f"{svc.name}: fence_breach_m must be > 0 m, got "
+                             f"{self.p.fence_breach_m}")
 
     def _call(self, coro, timeout: float = 5.0) -> Any:
         """Run a backend coroutine on the robot's loop; a timeout names the call."""
@@ -221,6 +224,7 @@ class RobotService(ServiceBase):
                 self.log.warning("%s: no finite state from the backend (mode %s): not published",
                                  self.robot_id, st.mode)
             return
+        self._fence_watch(st.position)
         sp = self.last_sp
         self.bus.put(Keys.robot_state(self.robot_id), RobotStateMsg(
             t_meas=st.t, robot_id=self.robot_id, position=[float(v) for v in st.position],
@@ -231,6 +235,25 @@ class RobotService(ServiceBase):
             sp_seq=sp.seq if sp else -1, sp_t_meas=sp.t_meas if sp else 0.0,
             sp_t_recv=self.last_sp_recv, rejected=self.rejected, **_vehicle_fields(st.extras),
         ))
+
+    def _fence_watch(self, position: np.ndarray) -> None:
+        """A robot measured `fence_breach_m` outside its fence is finished: every setpoint was
+        inside it, so what drove the robot out (a feed-forward, a wind, a fault in its
+        firmware) is beyond what more setpoints can fix."""
+        if self.watchdog == "finished":
+            return
+        out = self.robot.limits.outside(position)
+        if out <= self.p.fence_breach_m:
+            return
+        self.log.error("%s measured at %s, %.2f m outside its geofence %s..%s: finish",
+                       self.robot_id, np.round(position, 2).tolist(), out,
+                       self.robot.limits.fence_min.tolist(), self.robot.limits.fence_max.tolist())
+        self.count("fence_breaches")
+        try:
+            self._call(self.robot.finish(), timeout=10.0)
+        except (RobotError, TimeoutError) as e:
+            self.log.warning("finishing after the fence breach: %s", e)
+        self.watchdog = "finished"
 
     def teardown(self) -> None:
         if self.robot is None:

@@ -64,6 +64,7 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
         data = {"phases": list(shown), "reasons": list(reasons) if ph == "ABORT" else [],
                 "guidance": guidance if ph in ("WALK", "STOP", "RAISE", "ABORT") else None,
                 "amplitude_setpoint_deg": setpoint, "walk_steps": 0,
+                "friction_peak": 0.05 * len(shown),  # the planner's, growing phase by phase
                 "stall": stall if ph in ("WALK", "STOP", "RAISE", "IDLE") and shown.count(
                     "WALK") else None}
         for tt in np.arange(a, b, 0.5):
@@ -143,6 +144,8 @@ def test_a_straight_walk_walked(tmp_path) -> None:
     assert r["travel_heading_deg"] == pytest.approx(90.0, abs=0.5)
     md = markdown(r)
     assert md.splitlines()[2].startswith("**outcome: walked** — walked:")
+    assert r["friction_peak"] == pytest.approx(0.35)  # the largest the planner reported
+    assert "|f_t|/f_n at most 0.35" in md
 
 
 def test_backwards_and_sideways_are_not_walks(tmp_path) -> None:

@@ -122,3 +122,53 @@ def test_robot_service_tracks_rejects_holds_and_finishes(router, client, deploym
     bus.put(m.Keys.setpoint("arm0"), _sp([0.0, 0.0, 1.4], seq=seq + 3))
     time.sleep(0.1)
     assert states[-1].sp_seq == seq and proc.poll() is None
+
+
+def test_a_measured_position_outside_the_fence_is_judged_by_distance():
+    lim = create_robot("sim", "a", {"initial_position": [0.0, 0.0, 1.0],
+                                    "fence_min": [-1, -1, 0], "fence_max": [1, 1, 2]}).limits
+    assert lim.outside(np.array([0.9, -0.99, 1.9])) == 0.0
+    assert lim.outside(np.array([1.3, 0.0, 1.0])) == pytest.approx(0.3)
+    assert lim.outside(np.array([1.3, 0.0, -0.4])) == pytest.approx(0.5)  # two faces: hypot
+    assert lim.outside(np.array([math.nan, 0.0, 1.0])) == math.inf
+    open_box = create_robot("sim", "b", {"initial_position": [0.0, 0.0, 1.0]}).limits
+    assert open_box.outside(np.array([1e6, -1e6, 1e6])) == 0.0  # no fence: never outside
+
+
+def test_a_robot_carried_out_of_its_fence_by_in_fence_setpoints_is_finished(
+        router, client, deployment, service_proc, wait_for):
+    """Every setpoint is inside the fence, but its velocity carries the robot on past the
+    edge (the sim model extrapolates it, as a vehicle's feed-forward would): measured
+    fence_breach_m outside, the service finishes the robot before any watchdog would, says
+    where it was, and ignores the setpoints that follow."""
+    cfg = deployment(router, ROBOT.replace("finish_after_s = 3.0",
+                                           "finish_after_s = 3.0\nfence_breach_m = 0.2"))
+    proc = service_proc("robot-arm0", cfg)
+    bus = client("planner")
+    states: list[m.RobotStateMsg] = []
+    health: list[m.HealthMsg] = []
+    bus.subscribe(m.Keys.robot_state("arm0"), lambda k, s: states.append(s))
+    bus.subscribe(m.Keys.health("robot-arm0"), lambda k, h: health.append(h))
+    assert wait_for(lambda: len(states) > 5, 30.0), proc.stdout.read() if proc.poll() else ""
+    bus.put(m.Keys.setpoint("arm0"), _sp([0.95, 0.0, 1.4], [1.5, 0.0, 0.0], seq=1))
+    assert wait_for(lambda: states[-1].mode == "finished", 2.0), states[-1].mode
+    x_finished = states[-1].position[0]
+    assert 1.2 <= x_finished < 1.3, x_finished  # caught 0.2 m out, a tick's travel beyond
+    bus.put(m.Keys.setpoint("arm0"), _sp([0.0, 0.0, 1.4], seq=2))
+    time.sleep(0.3)
+    assert states[-1].sp_seq == 1 and abs(states[-1].position[0] - x_finished) < 1e-3
+    assert wait_for(lambda: health and health[-1].counters.get("after_finish") == 1, 3.0)
+    c = health[-1].counters
+    assert c["fence_breaches"] == 1 and c.get("holds", 0) == 0, c
+    proc.kill()
+    out = proc.stdout.read()
+    assert "outside its geofence" in out and "finish" in out, out[-2000:]
+
+
+def test_a_fence_breach_margin_that_is_not_positive_is_refused(router, deployment,
+                                                               service_proc):
+    cfg = deployment(router, ROBOT.replace("finish_after_s = 3.0",
+                                           "finish_after_s = 3.0\nfence_breach_m = 0.0"))
+    proc = service_proc("robot-arm0", cfg)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode != 0 and "fence_breach_m must be > 0 m" in out, out[-2000:]

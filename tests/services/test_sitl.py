@@ -150,12 +150,27 @@ def test_the_first_run_with_an_empty_kernel_cache_walks(tmp_path, monkeypatch):
     assert not rep["fell"] and rep["abort_reasons"] == [], rep["abort_reasons"]
     assert "WALK" in rep["phases"] and rep["steps"] >= 3, rep["phases"]
     hold = load_deployment(out / "deployment.toml").service("robot-arm0").params.hold_after_s
-    sps = sorted(RunLog(out / "run.mcap").setpoint_rows["arm0"], key=lambda s: s["t_pub"])
+    log = RunLog(out / "run.mcap")
+    sps = sorted(log.setpoint_rows["arm0"], key=lambda s: s["t_pub"])
     i0 = next(i for i, s in enumerate(sps) if s["phase"] == "TIP_FORWARD")
     t = [s["t_pub"] for s in sps[i0:]]  # from the gait's start to the end of the run
     assert len(t) > 100
     gap = max(b - a for a, b in zip(t[:-1], t[1:], strict=True))
     assert gap < hold, f"the setpoints paused {gap:.2f} s after the gait started"
-    assert rep["health"]["robot-arm0"]["counters"].get("holds", 0) == 0
+    # the robot never held while the gait moved (the launcher stops the planner before the
+    # robots, so a hold at shutdown is by design and not judged here)
+    from services.messages import Keys
+
+    sp_times, held = [], []
+    for m in (x for f in log.files for x in iter_messages(f)):
+        if m.topic == Keys.setpoint("arm0"):
+            sp_times.append((m.log_time_ns, json.loads(m.data)["phase"]))
+        elif m.topic == Keys.robot_state("arm0") and json.loads(m.data)["holding"]:
+            held.append(m.log_time_ns)
+    t_gait = next(t for t, ph in sp_times if ph == "TIP_FORWARD")
+    moving = ("TIP_FORWARD", "SWING_UP", "WALK", "STOP", "RAISE")
+    t_last = max(t for t, ph in sp_times if ph in moving)
+    during = [t for t in held if t_gait <= t <= t_last]
+    assert not during, f"arm0 held {len(during)} times while the gait moved"
     for name, h in rep["health"].items():
         assert h["counters"].get("late_kernels", 0) == 0, (name, h["counters"])
