@@ -94,10 +94,12 @@ class GaitConfig:
     raise_time: float = 3.0           # raise-upright duration (s)
     swingup_tolerance: float = 0.1    # WALK once E >= (1 - tol) E_d
     stop_amplitude: float = 2.5       # RAISE once the amplitude is below (deg)
-    heading_gain: float = 1.5         # steer per rad of heading error
-    heading_rate_gain: float = 4.0    # steer per rad of heading error change per step
+    # the heading loop, tuned on 400-step walks with IMU noise and 50 ms latency (worst
+    # heading error after settling over 32 seeds: 2.75 deg, against 3.92 at 1.5 / 4.0 / 0.1)
+    heading_gain: float = 3.0         # steer per rad of heading error
+    heading_rate_gain: float = 8.0    # steer per rad of heading error change per step
     heading_integral_gain: float = 0.05  # steer per rad-step of summed heading error
-    heading_bias_rate: float = 0.1    # per step: learning rate of the travel-direction bias
+    heading_bias_rate: float = 0.05   # per step: learning rate of the travel-direction bias
     steer_max: float = 0.8            # largest fraction by which one side's tilts are lessened
     # which side to lessen for a positive heading error, for WALK tilts whose y_g part points
     # away from the equilibrium (the gait flips it when the WALK direction's y_g part does)

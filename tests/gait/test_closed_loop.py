@@ -113,6 +113,19 @@ def test_walks_with_imu_noise_and_50_ms_latency():
     assert out["forward_per_step_m"] > 0.003
 
 
+@pytest.mark.parametrize("seed", [3, 8, 29])
+def test_heading_held_within_3_deg_under_imu_noise_and_50_ms_latency(seed):
+    """400 steps with IMU noise and 50 ms latency, heading commanded: the direction G walks
+    (10-step windows) stays within 3 deg of it once settled (the seeds are the worst of 32 for
+    the heading loop before it was tuned: 3.9, 3.9 and 3.8 deg)."""
+    s, res, out = _run(steps=400, guidance={"heading": 90.0}, noise=True, latency_ms=50.0,
+                       seed=seed)
+    assert not out["fell"] and out["phases"] == FULL, out["reasons"]
+    assert out["heading_settled_step"] < 60, out["heading_settled_step"]  # 60: never settled
+    assert out["heading_error_deg_max"] <= 3.0, out["heading_error_deg_max"]
+    assert out["forward_per_step_m"] > 0.008
+
+
 def test_large_nutation_holds_the_heading_it_walks_off_in():
     """The dual-quad V (Sec. VII-E): large-steel at 55 deg pumps with tilts whose y_g part
     points the other way than at small nutation, and C' swings L sin(theta) about G with every
