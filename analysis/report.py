@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from analysis.truth import estimator_accuracy, world_invariants
-from dynamics.walk import MIN_STEPS, stride
+from dynamics.walk import MIN_STEPS, circle_fit, stride
 from services.mcaplog import is_complete, iter_messages, log_files
 
 KEYS = ("outcome", "outcome_reason", "steps", "net_forward_m", "forward_per_step_m",
@@ -100,6 +100,24 @@ class RunLog:
         D = np.array([r["D"] for r in rows])
         e = np.array([r.get("energy_osc", 0.0) for r in rows])
         return src, t, q, G, D, e
+
+
+def _circle(log: RunLog, guidance: dict | None, ends: list[float]) -> dict | None:
+    """How the walk followed the circle the gait was steering along (dynamics.walk.circle_fit
+    of the foot of C at every WALK end of step, from the truth where there is one, else the
+    estimate; its centre as the gait laid it out), with the circle; None without one."""
+    if not (guidance and guidance.get("mode") == "circle" and ends):
+        return None
+    centre, radius = guidance.get("target"), guidance.get("radius")
+    rows = [r for r in (log.truth or log.state) if "C" in r and "t_meas" in r]
+    if not (rows and isinstance(radius, (int, float)) and radius > 0 and centre):
+        return None
+    t = np.array([r["t_meas"] for r in rows])
+    c = np.array([r["C"][:2] for r in rows], float)
+    k = np.clip(np.searchsorted(t, ends), 0, len(t) - 1)
+    fit = circle_fit(c[k], centre, float(radius)).as_dict()
+    return {"centre": [float(centre[0]), float(centre[1])], "radius_m": float(radius),
+            "direction": int(guidance.get("direction", 1)), **fit}
 
 
 def _walk_window(log: RunLog) -> tuple[float, float]:
@@ -432,6 +450,7 @@ def analyse(path: str | Path) -> dict[str, Any]:
         "torn_files": [f.name for f in log.files if not is_complete(f)],
         "topics": dict(log.topics),
     }
+    report["circle"] = _circle(log, guidance, ends)
     inv = world_invariants(log.truth)
     report["slip_ratio"] = inv["slip_ratio"] if inv else None
     report["constraint_residual_max"] = inv["constraint_residual_max"] if inv else None
@@ -648,6 +667,14 @@ def markdown(report: dict[str, Any], plots: list[str] | None = None) -> str:
                  if r.get("friction_peak") is not None else "not judged"),
               f"- decode errors: {r['decode_errors']}; log complete: {r['log_complete']}; "
               f"motion from {r['motion_source']}"]
+    ci = r.get("circle")
+    if ci:
+        lines.append(f"- circle of {ci['radius_m']:g} m about ({ci['centre'][0]:.2f}, "
+                     f"{ci['centre'][1]:.2f}): C' {100 * ci['circle_radius_error_m_rms']:.1f} cm "
+                     f"rms off it, {100 * ci['circle_radius_error_m_max']:.1f} cm at most "
+                     f"({100 * ci['circle_radius_error_m_max_settled']:.1f} cm after 20 steps), "
+                     f"turned {ci['circle_turn_deg']:.0f} deg over {ci['circle_points']} ends "
+                     "of step")
     w = r.get("world")
     if w:
         lines.append(f"- the world's invariants: slip ratio {w['slip_ratio']:.4f} (the contact "

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -134,3 +134,39 @@ def stride(t: Sequence[float] | np.ndarray, g: Sequence[Sequence[float]] | np.nd
     span = 0.5 * (float(e[-1]) + float(e[-3])) - 0.5 * (float(e[0]) + float(e[2]))
     return Stride(n, net, net / (n - 3), travel, err, turn, cmd,
                   (float(d[0]), float(d[1])), span)
+
+
+@dataclass(frozen=True)
+class CircleFit:
+    """How a walk followed a commanded circle: the radial error of its points (m, rms and
+    largest; settled: after the first `settle` points, the circle being laid out from the
+    pose the walk started in) and the angle it swept about the centre (deg, counter-clockwise
+    positive)."""
+
+    radius_error_m_rms: float
+    radius_error_m_max: float
+    radius_error_m_max_settled: float
+    turn_deg: float
+    points: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {f"circle_{k}": v for k, v in asdict(self).items()}
+
+
+def circle_fit(xy: Sequence[Sequence[float]] | np.ndarray, centre: Sequence[float],
+               radius: float, settle: int = 20) -> CircleFit:
+    """The points `xy` (N x 2, in walking order, e.g. C' at every end of step) against the
+    circle of `centre` and `radius`; `settle` points are left out of the settled error when
+    more than settle + 5 are given."""
+    p = np.asarray(xy, float).reshape(-1, 2)
+    if len(p) == 0:
+        raise ValueError("circle_fit needs at least one point")
+    if not (radius > 0 and math.isfinite(radius)):
+        raise ValueError(f"circle radius must be > 0, got {radius}")
+    d = p - np.asarray(centre, float)[:2]
+    err = np.hypot(d[:, 0], d[:, 1]) - radius
+    tail = err[settle:] if len(err) > settle + 5 else err
+    ang = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    return CircleFit(float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err))),
+                     float(np.max(np.abs(tail))), float(math.degrees(ang[-1] - ang[0])),
+                     len(p))

@@ -30,7 +30,7 @@ from dynamics.energy import (
 from dynamics.kinematics import configuration, consistent_velocity, points
 from dynamics.object import ObjectModel
 from dynamics.state import ObjectState
-from dynamics.walk import stride
+from dynamics.walk import circle_fit, stride
 from planner.gait import CSample, Gait, GaitConfig
 from planner.heading import heading_of, wrap
 from planner.settings import CABLES, CAGING, SETTINGS  # noqa: F401 - re-exported
@@ -438,14 +438,7 @@ class ClosedLoopSim:
             out["waypoint_reached"] = bool(g.heading_ctl.reached)
         if guid is not None and guid.mode == "circle" and walk:
             cs = np.array([self._true_c(res, s.t) for s in walk])
-            r = np.hypot(cs[:, 0] - guid.target[0], cs[:, 1] - guid.target[1])
-            out["circle_radius_error_m_rms"] = float(np.sqrt(np.mean((r - guid.radius) ** 2)))
-            out["circle_radius_error_m_max"] = float(np.max(np.abs(r - guid.radius)))
-            # after 20 steps (the circle is laid out from the pose at the start of WALK)
-            tail = np.abs(r[20:] - guid.radius) if len(r) > 25 else np.abs(r - guid.radius)
-            out["circle_radius_error_m_max_settled"] = float(np.max(tail))
-            ang = np.unwrap(np.arctan2(cs[:, 1] - guid.target[1], cs[:, 0] - guid.target[0]))
-            out["circle_turn_deg"] = float(math.degrees(ang[-1] - ang[0]))
+            out.update(circle_fit(cs, guid.target, guid.radius).as_dict())
         return out
 
     @staticmethod

@@ -41,6 +41,10 @@ def register(sub) -> None:
                         "through instead of the filter)")
     number(p, "--duration", Range(0.0, 86400.0, "s", hi_in=True), default=90.0,
            help="seconds of walking after the start command")
+    number(p, "--circle", Range(0.0, 100.0, "m"), metavar="RADIUS",
+           help="walk along a circle of this radius, counter-clockwise, laid out from where "
+                "and how the object walks off (the planner's circle command; the report "
+                "gives the radius error and the turn)")
     p.add_argument("--out", default="runs/sitl", metavar="DIR", help="run directory")
     p.add_argument("--live", action="store_true",
                    help="serve the run live to Foxglove (the live server, a viz service: "
@@ -236,11 +240,13 @@ def wait_robots_ok(session, ids: list[str], timeout: float, settle: float = 1.0)
 def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
              verbose: bool = False, kill: list[tuple[float, str]] | None = None,
              progress_cb=None, estimator: str | None = None, world: str | None = None,
-             on_substitutions=None, live_port: int | None = None) -> dict:
+             on_substitutions=None, live_port: int | None = None,
+             circle: float | None = None) -> dict:
     """Run one SITL walk of a setting's deployment (or a deployment file); returns the report
     (also written to out/). robot_type "sim": every robot the emulator-free model. `kill`:
     (seconds after the start command, service) pairs to SIGKILL mid-run (fault injection).
-    `live_port`: the live server on it (0: a free one; the report's `live` says where)."""
+    `live_port`: the live server on it (0: a free one; the report's `live` says where).
+    `circle`: the planner is told to walk a circle of this radius before the start."""
     from firmware_bridge.robot import robot_class
     from services.bus import BusConfig, call, open_session
     from services.config import ConfigError, load_deployment
@@ -284,6 +290,12 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                 wait_robots(session, robots, 180.0 if slow else 30.0)
                 wait_robots_ok(session, [s.robot_id for s in dep.robots()], 30.0 if slow
                                else 10.0)
+                if circle is not None:
+                    answers["circle"] = call(session, Keys.ctl("planner", "circle"),
+                                             {"radius": float(circle)})
+                    if not answers["circle"].get("ok"):
+                        raise CliError("the planner refused the circle: "
+                                       f"{answers['circle'].get('error', answers['circle'])}")
                 answers["start"] = call(session, Keys.ctl("planner", "start"), {})
                 if not answers["start"].get("ok"):
                     raise CliError("the planner refused start: "
@@ -433,7 +445,7 @@ def run(args) -> int:
         rep = run_sitl(source, robot_type, args.duration, out, args.verbose,
                        progress_cb=lambda f: bar.update(task, completed=f),
                        estimator=estimator, world=args.world, on_substitutions=show,
-                       live_port=live_port)
+                       live_port=live_port, circle=args.circle)
     emit({k: rep[k] for k in KEYS} | {"report": str(out / "report.md")}, args.json,
          title=f"sitl {source}")
     if not args.json:

@@ -28,7 +28,7 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
               setpoint: float = 40.0, vehicles: dict | None = None, gap: tuple | None = None,
               planner_pids: tuple = (1,), fell: bool = False,
               arm_tail: tuple | None = None, held: bool = False, slide: float = 0.0,
-              stretch: float = 0.0) -> None:
+              stretch: float = 0.0, circle: tuple | None = None) -> None:
     """A SITL-like log: the gait's status through `phases` (2 s each, TIP_FORWARD 4 s, WALK as
     long as its steps),
     WALK step events, the truth of G zigzagging `step_m` per step toward `heading_deg`,
@@ -36,7 +36,9 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
     otherwise one arm, ok; arm_tail = (ok, mode, commanded): its last second, with setpoints
     to the end or, not commanded, none after the last 1.5 s), setpoints silent for
     gap = (phase, seconds) from 0.1 s into the phase; the world's contact path `slide` longer
-    than the arc its rim rolled; its C `stretch` m beyond its cables from half-way on."""
+    than the arc its rim rolled; its C `stretch` m beyond its cables from half-way on;
+    circle = (radius, turn deg per step, radial offset): the gait steers along a circle about
+    the origin and the world's C' goes round it that far out."""
     log = McapLog(path, flush_s=0.0)
     ns = [1_000_000_000]
 
@@ -58,6 +60,10 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
     guidance = None if command_deg is None else {
         "mode": "heading", "heading": math.radians(command_deg), "origin": [0.0, 0.0],
         "target": [0.0, 0.0], "radius": 0.0, "direction": 1, "tolerance": 0.05}
+    if circle is not None:
+        guidance = {"mode": "circle", "heading": 0.0, "origin": [0.0, 0.0],
+                    "target": [0.0, 0.0], "radius": circle[0], "direction": 1,
+                    "tolerance": 0.05}
     shown: list[str] = []
     for ph, a, b in spans:
         shown.append(ph)
@@ -87,9 +93,14 @@ def write_run(path, *, steps: int = 20, step_m: float = 0.01, heading_deg: float
         side = (-1.0) ** int(k)
         gxy = step_m * k * u + side * 0.15 * math.cos(math.pi * s) * nrm
         th = math.radians(85.0 if fell and tt > t_end - 1.0 else 20.0)
+        c = [0.0, 0.0, 1.4]
+        if circle is not None:
+            a = math.radians(circle[1] * k)
+            c = [(circle[0] + circle[2]) * math.cos(a), (circle[0] + circle[2]) * math.sin(a),
+                 1.4]
         put("rw/1/sim/truth", m.SimTruthMsg(
             t_meas=float(tt), q=[0.0, 0.0, 0.0, th, 0.0], qd=[0.0] * 5,
-            G=[float(gxy[0]), float(gxy[1]), 0.0], D=[0.0, 0.0, 0.3], C=[0.0, 0.0, 1.4],
+            G=[float(gxy[0]), float(gxy[1]), 0.0], D=[0.0, 0.0, 0.3], C=c,
             fell=bool(fell and tt > t_end - 1.0), rim_arc_m=0.3 * float(tt),
             contact_path_m=0.3 * (1.0 + slide) * float(tt),
             cable_stretch_max_m=stretch if tt > t_end / 2 else 0.0))
@@ -293,3 +304,16 @@ def test_the_report_of_a_run_whose_robot_never_spoke_is_written(tmp_path) -> Non
     r["robots"]["arm9"] = {"type": "ur", "model": "ur10", "host": "127.0.0.9"}
     md = markdown(r)
     assert "| arm9 | 0 | - | - | - | - | never reported a state |" in md
+
+
+def test_a_walk_along_a_circle_is_measured_against_it(tmp_path) -> None:
+    """The gait steered along a 0.6 m circle and the world's C' went round it 3 cm out, 2 deg
+    per step: the report's circle says so, from the truth at the WALK ends of step."""
+    r = outcome(tmp_path, steps=40, command_deg=None, circle=(0.6, 2.0, 0.03))
+    ci = r["circle"]
+    assert ci["radius_m"] == 0.6 and ci["centre"] == [0.0, 0.0] and ci["circle_points"] == 40
+    assert ci["circle_radius_error_m_rms"] == pytest.approx(0.03, abs=1e-3)
+    assert ci["circle_radius_error_m_max_settled"] == pytest.approx(0.03, abs=1e-3)
+    assert ci["circle_turn_deg"] == pytest.approx(2.0 * 39, abs=1.0)
+    assert "circle of 0.6 m about (0.00, 0.00): C' 3.0 cm rms off it" in markdown(r)
+    assert outcome(tmp_path)["circle"] is None  # a heading held: no circle

@@ -278,6 +278,8 @@ BAD = [
      "'bogus' is not a python-can interface"),
     (["sitl", "--duration", "0"], "--duration: must be in (0, 86400] s"),
     (["sitl", "--live-port", "70000"], "--live-port: must be in [0, 65535], got 70000"),
+    (["sitl", "--circle", "0"], "--circle: must be in (0, 100) m"),
+    (["sitl", "--circle", "-0.6"], "--circle: must be in (0, 100) m"),
     (["sitl", "--live-port", "http"], "--live-port: expected an integer, got 'http'"),
     (["warmup", "/nonexistent/d.toml"], "no such deployment file: /nonexistent/d.toml"),
 ]

@@ -107,3 +107,23 @@ def test_too_few_steps_measure_nothing() -> None:
     assert s.travel_heading_deg is None and s.path_turn_deg is None
     with pytest.raises(ValueError, match="samples"):
         stride(t[:-1], g, ends)
+
+
+def test_circle_fit_measures_the_radial_error_and_the_turn():
+    from dynamics.walk import circle_fit
+
+    a = np.radians(np.arange(0.0, 300.0, 5.0))  # 60 points, 295 deg clockwise about (1, 2)
+    r = 0.6 + np.where(np.arange(60) < 20, 0.1, 0.01)  # 10 cm out at first, then 1 cm
+    xy = np.c_[1.0 + r * np.cos(-a), 2.0 + r * np.sin(-a)]
+    f = circle_fit(xy, (1.0, 2.0), 0.6)
+    assert f.points == 60 and f.turn_deg == pytest.approx(-295.0)
+    assert f.radius_error_m_max == pytest.approx(0.1)
+    assert f.radius_error_m_max_settled == pytest.approx(0.01)  # after the first 20
+    assert f.radius_error_m_rms == pytest.approx(np.sqrt((20 * 0.01 + 40 * 1e-4) / 60))
+    assert set(f.as_dict()) == {"circle_radius_error_m_rms", "circle_radius_error_m_max",
+                                "circle_radius_error_m_max_settled", "circle_turn_deg",
+                                "circle_points"}
+    with pytest.raises(ValueError, match="radius must be > 0"):
+        circle_fit(xy, (1.0, 2.0), 0.0)
+    with pytest.raises(ValueError, match="at least one point"):
+        circle_fit(np.zeros((0, 2)), (0.0, 0.0), 0.6)
