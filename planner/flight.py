@@ -28,6 +28,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dynamics.object import ObjectModel
+from planner.allocation import allocate, static_force, team_for_setting
+from planner.gait import CSample
+
 FLIGHT_PHASES = ("FORMATION", "PRETENSION", "TAUT", "SLACKEN", "LAND", "DONE")
 TIGHT_M = 0.01  # a vehicle this close to its cable's length from C holds a tight cable
 TAUT_SLACK_M = 0.05  # with the cables taut (TAUT), a cable counts as tight unless this slack
@@ -378,3 +382,26 @@ class FlightPlan:
 
     def status(self) -> dict:
         return {"phase": self.phase, "t_phase": self.t_phase, "walked": self.walked}
+
+
+def static_thrust(obj: ObjectModel, setting: str, nutation: float, mass_kg: float, max_thrust_n: float,
+                  angle_deg: float | None = None) -> list[float]:
+    """Each cable vehicle's thrust (fraction of its maximum) holding the object at rest at
+    `nutation` (rad): its weight plus its cable's tension from the allocation of the force at
+    C, the least a walk at that nutation can ask of it (rocking adds to it). The budget
+    behind a setting's vehicle and object."""
+    if not (mass_kg > 0 and max_thrust_n > mass_kg * 9.81):
+        raise ValueError(f"a vehicle needs mass > 0 and max_thrust_n > m g, got {mass_kg} kg, "
+                         f"{max_thrust_n} N")
+    opts = {} if angle_deg is None else {"angle_deg": angle_deg}
+    team = team_for_setting(setting, obj, nutation, **opts)
+    F, C, _ = static_force(obj, nutation)
+    out = []
+    targets = allocate(team, CSample(0.0, C, np.zeros(3), np.zeros(3)), F, math.pi / 2)
+    for r, tg in zip(team.robots, targets, strict=True):
+        if r.attachment != "cable":
+            continue
+        u = np.asarray(tg.position, float) - C
+        f = mass_kg * 9.81 * np.array([0.0, 0.0, 1.0]) + tg.tension_n * u / np.linalg.norm(u)
+        out.append(float(np.linalg.norm(f)) / max_thrust_n)
+    return out
