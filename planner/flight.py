@@ -384,8 +384,8 @@ class FlightPlan:
         return {"phase": self.phase, "t_phase": self.t_phase, "walked": self.walked}
 
 
-def static_thrust(obj: ObjectModel, setting: str, nutation: float, mass_kg: float, max_thrust_n: float,
-                  angle_deg: float | None = None) -> list[float]:
+def static_thrust(obj: ObjectModel, setting: str, nutation: float, mass_kg: float,
+                  max_thrust_n: float, angle_deg: float | None = None) -> list[float]:
     """Each cable vehicle's thrust (fraction of its maximum) holding the object at rest at
     `nutation` (rad): its weight plus its cable's tension from the allocation of the force at
     C, the least a walk at that nutation can ask of it (rocking adds to it). The budget
