@@ -183,3 +183,22 @@ def test_sitl_single_quad_caging_walks_20_steps(tmp_path: Path) -> None:
     assert 21.0 < rb["thrust_pct_mean"] < 30.0
     assert rep["slip_ratio"] == pytest.approx(1.0, abs=0.02)
     assert _ended_landed(RunLog(tmp_path / "run.mcap"), "quad0")
+
+
+def test_sitl_single_quad_walks_the_papers_0p6_m_circle(tmp_path: Path) -> None:
+    """Fig. 11(e): the single paper-class quadrotor steers the object along a circle of radius
+    0.6 m (`rockwalk sitl --circle 0.6`), laid out from where it walks off: C' stays within a
+    few cm of it while the object goes a good part of the way round, rolling without slipping
+    at the paper's amplitude."""
+    pytest.importorskip("mavsdk")
+    from cli.commands.sitl import run_sitl
+
+    rep = run_sitl("single-quad-caging", None, 120.0, tmp_path, circle=0.6)
+    assert rep["outcome"] == "walked" and not rep["fell"], rep["outcome_reason"]
+    assert rep["commands"]["circle"]["ok"] and rep["commands"]["circle"]["radius"] == 0.6
+    ci = rep["circle"]
+    assert ci is not None and ci["radius_m"] == 0.6 and ci["circle_points"] >= 100
+    assert ci["circle_turn_deg"] > 120.0, ci
+    assert ci["circle_radius_error_m_rms"] < 0.06 and ci["circle_radius_error_m_max_settled"] < 0.15
+    assert abs(rep["amplitude_deg_mean"] - 40.0) < 2.0
+    assert rep["slip_ratio"] == pytest.approx(1.0, abs=0.02)
