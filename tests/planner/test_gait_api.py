@@ -134,15 +134,21 @@ def test_nan_state_is_ignored_and_samples_stay_finite(c0):
         assert np.all(np.isfinite(s.acceleration))
 
 
-def test_slip_at_g_aborts_after_slip_time(c0):
-    # a huge commanded C acceleration with little friction cannot be balanced at G
-    g = Gait(LARGE, GaitConfig(friction=0.05, slip_time=0.02), c0)
+def _kicked(c0, slip_time: float, until: float) -> Gait:
+    """A gait whose C is kicked by a huge acceleration with little friction at G (it cannot
+    be balanced there), updated until `until` s."""
+    g = Gait(LARGE, GaitConfig(friction=0.05, slip_time=slip_time), c0)
     g.update(_state(0.0, nutation_deg=20.0))
     g.command("start", 0.0)
     from planner.trajectory import Move
     g.traj.add(Move(0.0, 0.05, np.array([0.2, 0.0, 0.0])))
-    for t in np.arange(0.0, 0.05, 0.005):
+    for t in np.arange(0.0, until, 0.005):
         g.update(_state(float(t), nutation_deg=20.0))
+    return g
+
+
+def test_slip_at_g_aborts_after_slip_time(c0):
+    g = _kicked(c0, slip_time=0.02, until=0.05)
     assert g.phase == "ABORT" and ("slip" in g.reasons[-1] or "lift-off" in g.reasons[-1])
     if "slip" in g.reasons[-1]:  # the reason says what was judged, the status its peak
         assert "nutation 20.0 deg" in g.reasons[-1] and "planned acceleration" in g.reasons[-1]
@@ -154,13 +160,7 @@ def test_slip_at_g_aborts_after_slip_time(c0):
 def test_a_slip_shorter_than_slip_time_does_not_abort(c0):
     """The judgement is on the estimate: a stretch of bad judgements shorter than slip_time
     (a noisy estimate) leaves the gait moving; the peak is still reported."""
-    g = Gait(LARGE, GaitConfig(friction=0.05, slip_time=0.15), c0)
-    g.update(_state(0.0, nutation_deg=20.0))
-    g.command("start", 0.0)
-    from planner.trajectory import Move
-    g.traj.add(Move(0.0, 0.05, np.array([0.2, 0.0, 0.0])))
-    for t in np.arange(0.0, 0.1, 0.005):
-        g.update(_state(float(t), nutation_deg=20.0))
+    g = _kicked(c0, slip_time=0.15, until=0.1)
     assert g.phase == "TIP_FORWARD", g.reasons
     assert g.status()["friction_peak"] > 0.05
 

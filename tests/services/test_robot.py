@@ -74,16 +74,23 @@ def test_sim_backend_lag_converges_and_limits_reject():
     asyncio.run(go())
 
 
-def test_robot_service_tracks_rejects_holds_and_finishes(router, client, deployment,
-                                                         service_proc, wait_for):
-    cfg = deployment(router, ROBOT)
-    proc = service_proc("robot-arm0", cfg)
+def _robot_service(router, client, deployment, service_proc, wait_for, services=ROBOT):
+    """The robot service as a process, and the planner's view of it: (process, bus, states,
+    health), once it publishes its state."""
+    proc = service_proc("robot-arm0", deployment(router, services))
     bus = client("planner")
     states: list[m.RobotStateMsg] = []
     health: list[m.HealthMsg] = []
     bus.subscribe(m.Keys.robot_state("arm0"), lambda k, s: states.append(s))
     bus.subscribe(m.Keys.health("robot-arm0"), lambda k, h: health.append(h))
     assert wait_for(lambda: len(states) > 5, 30.0), proc.stdout.read() if proc.poll() else ""
+    return proc, bus, states, health
+
+
+def test_robot_service_tracks_rejects_holds_and_finishes(router, client, deployment,
+                                                         service_proc, wait_for):
+    proc, bus, states, health = _robot_service(router, client, deployment, service_proc,
+                                               wait_for)
     assert np.allclose(states[-1].position, [0.0, 0.0, 1.4])
     # track a moving target for 0.5 s with feed-forward at 100 Hz
     t0 = time.monotonic()
@@ -141,15 +148,9 @@ def test_a_robot_carried_out_of_its_fence_by_in_fence_setpoints_is_finished(
     edge (the sim model extrapolates it, as a vehicle's feed-forward would): measured
     fence_breach_m outside, the service finishes the robot before any watchdog would, says
     where it was, and ignores the setpoints that follow."""
-    cfg = deployment(router, ROBOT.replace("finish_after_s = 3.0",
-                                           "finish_after_s = 3.0\nfence_breach_m = 0.2"))
-    proc = service_proc("robot-arm0", cfg)
-    bus = client("planner")
-    states: list[m.RobotStateMsg] = []
-    health: list[m.HealthMsg] = []
-    bus.subscribe(m.Keys.robot_state("arm0"), lambda k, s: states.append(s))
-    bus.subscribe(m.Keys.health("robot-arm0"), lambda k, h: health.append(h))
-    assert wait_for(lambda: len(states) > 5, 30.0), proc.stdout.read() if proc.poll() else ""
+    proc, bus, states, health = _robot_service(
+        router, client, deployment, service_proc, wait_for,
+        ROBOT.replace("finish_after_s = 3.0", "finish_after_s = 3.0\nfence_breach_m = 0.2"))
     bus.put(m.Keys.setpoint("arm0"), _sp([0.95, 0.0, 1.4], [1.5, 0.0, 0.0], seq=1))
     assert wait_for(lambda: states[-1].mode == "finished", 2.0), states[-1].mode
     x_finished = states[-1].position[0]
