@@ -38,7 +38,7 @@ from planner.cables import CableError
 from services.base import ServiceBase
 from services.messages import Keys, RobotStateMsg, SimTruthMsg
 from sim.ur_emulator.ports import UR_LOCK, take_ur_lock, ur_ports_busy
-from sim.world import World
+from sim.world import World, common_time
 
 # SITL fault injection: {robot_id: {"link": false}} cuts a radio, {"land": true} makes PX4 land
 PX4_FAULTS = "px4-faults.json"
@@ -492,16 +492,15 @@ class SimService(ServiceBase):
     def _drive_world(self) -> None:
         """C from every robot's latest attachment point, brought to a common time."""
         if all(r in self.robot_pos for r in self.robot_ids):
-            t = min(self.robot_pos[r][0] for r in self.robot_ids)
-            # each robot brought to the common time t along its own motion
-            pos, vel, acc = [], [], []
-            for r in self.robot_ids:
-                tr, p, v, a = self.robot_pos[r]
-                s = t - tr
-                pos.append(p + v * s + 0.5 * a * s * s)
-                vel.append(v + a * s)
-                acc.append(a)
-            self.world.set_robots(t, pos, vel, acc)
+            t, pos, vel, acc = common_time([self.robot_pos[r] for r in self.robot_ids],
+                                           self.world.max_extrapolation)
+            try:
+                self.world.set_robots(t, pos, vel, acc)
+            except CableError as e:  # no C for where the robots are: the reference as it was
+                self.count("infeasible_robots")
+                n = self.extra_counters["infeasible_robots"]
+                if n <= 5 or n % 100 == 0:
+                    self.log.warning("the robots hold no C (%d so far): %s", n, e)
 
     def tick(self, now: float) -> None:
         w = self.world

@@ -270,3 +270,22 @@ class World:
             "energy_osc": oscillation_energy(self.obj, q, qd), "lam": self.lam.copy(),
             "fell": self.fell, "c_robots": self.c_robots.copy(), **self.invariants(),
         }
+
+
+def common_time(states: Sequence[tuple[float, np.ndarray, np.ndarray, np.ndarray]],
+                max_extrapolation: float) -> tuple[float, list[np.ndarray], list[np.ndarray],
+                                                   list[np.ndarray]]:
+    """The robots' (t, position, velocity, acceleration) brought to their oldest time along
+    their own motion, each moved by at most `max_extrapolation` of it: a state held back by a
+    starved process would otherwise rewind the others by as long (in one starved SITL run by
+    ~1 s, along velocities and accelerations that put two arms 3.5 m apart on 1 m cables).
+    Returns (t, positions, velocities, accelerations)."""
+    t = min(float(st[0]) for st in states)
+    pos, vel, acc = [], [], []
+    for tr, p, v, a in states:
+        s = min(max(t - float(tr), -max_extrapolation), max_extrapolation)
+        p, v, a = (np.asarray(x, float) for x in (p, v, a))
+        pos.append(p + v * s + 0.5 * a * s * s)
+        vel.append(v + a * s)
+        acc.append(a)
+    return t, pos, vel, acc

@@ -261,3 +261,25 @@ def test_the_arms_feel_the_mean_force_of_the_interval_and_its_impulse_is_kept() 
     mean = -np.mean(forces[1:11], axis=0) / 2
     np.testing.assert_allclose(pushed[1], mean, atol=1e-9)
     assert np.linalg.norm(pushed[1]) < spike / 5  # spread over the interval
+
+
+def test_robots_are_brought_to_a_common_time_by_no_more_than_max_extrapolation():
+    """Two arms' states, one held back 1 s by a starved process: the fresh one is rewound
+    along its motion by at most max_extrapolation (0.1 s), never by the whole second (which,
+    along its velocity and acceleration, put two arms 3.5 m apart on 1 m cables)."""
+    from sim.world import common_time
+
+    old = (10.0, np.array([-0.6, 0.0, 1.7]), np.array([0.2, 0.0, 0.0]), np.zeros(3))
+    new = (11.0, np.array([0.6, 0.0, 1.7]), np.array([1.0, 0.0, 0.0]),
+           np.array([4.0, 0.0, 0.0]))
+    t, pos, vel, acc = common_time([old, new], 0.1)
+    assert t == 10.0
+    assert np.allclose(pos[0], old[1]) and np.allclose(vel[0], old[2])  # at its own time
+    s = -0.1  # the fresh one: 0.1 s back along its motion, not 1 s
+    assert np.allclose(pos[1], new[1] + new[2] * s + 0.5 * new[3] * s * s)
+    assert np.allclose(vel[1], new[2] + new[3] * s) and np.allclose(acc[1], new[3])
+    assert np.linalg.norm(pos[1] - pos[0]) < 1.2 + 0.2
+    # within the bound, exactly along the motion
+    near = (10.05, new[1], new[2], new[3])
+    _, pos, _, _ = common_time([old, near], 0.1)
+    assert np.allclose(pos[1], new[1] - 0.05 * new[2] + 0.5 * 0.0025 * new[3])
