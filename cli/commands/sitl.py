@@ -41,7 +41,7 @@ def register(sub) -> None:
                         "through instead of the filter)")
     number(p, "--duration", Range(0.0, 86400.0, "s", hi_in=True), default=90.0,
            help="seconds of walking after the start command")
-    number(p, "--circle", Range(0.0, 100.0, "m"), metavar="RADIUS",
+    number(p, "--circle", Range(0.0, 100.0, "m"),
            help="walk along a circle of this radius, counter-clockwise, laid out from where "
                 "and how the object walks off (the planner's circle command; the report "
                 "gives the radius error and the turn)")
