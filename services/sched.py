@@ -26,7 +26,9 @@ the process to the time-sharing class, said and counted:
   `RT_SPIN_KILL_S` and the launcher restarts it;
 - the process using more than `RT_SHARE_MAX` of a core over `RT_SHARE_WINDOW_S` (a Python
   loop, which yields the GIL and so blocks now and then). A service of the chain uses a few
-  tens of percent; the world is exempt (stepping the DAE is its job).
+  tens of percent; the world is exempt (stepping the DAE is its job). The watch runs at the
+  top SCHED_FIFO priority, so a spinner on its own core cannot hold it off.
+Whichever guard fires first demotes; the other then stays quiet.
 """
 
 from __future__ import annotations
@@ -141,8 +143,14 @@ def guard_realtime(on_spin: Callable[[str, int], None], spin_s: float = RT_SPIN_
     """Arm the spin guards of a realtime process (see the module's docstring); call it from
     the main thread. `on_spin(why, n)` is called after n threads were demoted; `share_max`
     None leaves the CPU-share guard off. Returns what is in effect."""
+    once = threading.Lock()  # taken by the first guard to fire, never released
+
+    def demote(why: str) -> None:  # once: the other guard may fire on the same spin
+        if once.acquire(blocking=False):
+            on_spin(why, demote_all_threads())
+
     def handler(signum: int, frame: object) -> None:
-        on_spin(f"a thread ran {spin_s:g} s without blocking", demote_all_threads())
+        demote(f"a thread ran {spin_s:g} s without blocking")
 
     time.sleep(0.001)  # a blocking wait resets this thread's count of realtime CPU
     try:
@@ -152,13 +160,19 @@ def guard_realtime(on_spin: Callable[[str, int], None], spin_s: float = RT_SPIN_
         return f"no spin guard ({e})"
     if share_max is None:
         return f"spin guard {spin_s:g} s"
-    threading.Thread(target=_watch_share, args=(on_spin, share_max, window_s), daemon=True,
+    threading.Thread(target=_watch_share, args=(demote, share_max, window_s), daemon=True,
                      name="rt-share-guard").start()
     return f"spin guards {spin_s:g} s, {share_max:.0%} of a core over {window_s:g} s"
 
 
-def _watch_share(on_spin: Callable[[str, int], None], share_max: float,
-                 window_s: float) -> None:
+def _watch_share(demote: Callable[[str], None], share_max: float, window_s: float) -> None:
+    # Above the process's own realtime threads: at their level a spinner on this thread's
+    # core would hold it off until the spin ended, and the guard would come too late.
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO,
+                              os.sched_param(os.sched_get_priority_max(os.SCHED_FIFO)))
+    except (PermissionError, OSError):
+        pass  # the process's own class: still a guard on a host with a free core
     step = window_s / 5
     samples = [(time.monotonic(), time.process_time())]
     while True:
@@ -167,6 +181,6 @@ def _watch_share(on_spin: Callable[[str, int], None], share_max: float,
         samples = samples[-6:]
         (t0, c0), (t1, c1) = samples[0], samples[-1]
         if t1 - t0 >= window_s * 0.99 and (c1 - c0) / (t1 - t0) > share_max:
-            on_spin(f"the process used {(c1 - c0) / (t1 - t0):.0%} of a core for "
-                    f"{t1 - t0:.0f} s", demote_all_threads())
+            demote(f"the process used {(c1 - c0) / (t1 - t0):.0%} of a core for "
+                   f"{t1 - t0:.0f} s")
             return

@@ -143,6 +143,8 @@ SPIN_CHILD = """
             sum(range(200))
 
     native_spin(10)  # compiled before the realtime class
+    if PIN:  # every thread on one core: the guard must preempt the spinner, not wait for it
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     got = apply_priority(Priority("realtime", 1))
     print(got)
     if got.startswith("realtime"):
@@ -165,16 +167,19 @@ SPIN_CHILD = """
 """
 
 
-@pytest.mark.parametrize(("native", "share", "why"), [
-    (3_000_000_000, "None", "a thread ran 0.3 s without blocking"),
-    (0, "0.5", "of a core for 1 s"),
+@pytest.mark.parametrize(("native", "share", "pin", "why"), [
+    (3_000_000_000, "None", False, "a thread ran 0.3 s without blocking"),
+    (0, "0.5", False, "of a core for 1 s"),
+    (0, "0.5", True, "of a core for 1 s"),
 ])
 def test_a_spinning_realtime_thread_is_demoted_and_the_process_keeps_running(
-        native: int, share: str, why: str) -> None:
+        native: int, share: str, pin: bool, why: str) -> None:
     """The spin guards: native code spinning at SCHED_FIFO without blocking (RLIMIT_RTTIME's
     SIGXCPU), and a Python loop holding a core (the CPU-share watch), each get the whole
-    process moved to the time-sharing class, and nothing dies."""
-    code = textwrap.dedent(SPIN_CHILD).replace("NATIVE", str(native)).replace("SHARE", share)
+    process moved to the time-sharing class, once, and nothing dies; the share watch also when
+    the spinner holds the very core the watch runs on."""
+    code = (textwrap.dedent(SPIN_CHILD).replace("NATIVE", str(native))
+            .replace("SHARE", share).replace("PIN", str(pin)))
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                          text=True, timeout=60, check=True).stdout.strip().splitlines()
     if not out[0].startswith("realtime"):
