@@ -93,13 +93,6 @@ def nutation_at(obj: ObjectModel, c_height: float, phi: float) -> float:
     return math.atan2(a, L) + math.acos(c_height / rho)
 
 
-def height_at(obj: ObjectModel, nutation: float, phi: float) -> float:
-    """Height of C above the ground at nutation theta and spin phi (the holonomic constraint,
-    the inverse of `nutation_at`): R sin(theta) (1 - cos(phi)) + L cos(theta)."""
-    return (obj.radius * math.sin(nutation) * (1.0 - math.cos(phi))
-            + obj.apex_height * math.cos(nutation))
-
-
 def height_about_contact(g: np.ndarray, radius: float, position: np.ndarray,
                          velocity: np.ndarray, acceleration: np.ndarray
                          ) -> tuple[float, float, float] | None:

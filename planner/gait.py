@@ -36,7 +36,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from dynamics.energy import amplitude_energy, oscillation_energy
-from dynamics.kinematics import height_about_contact, height_at, points
+from dynamics.kinematics import height_about_contact, points
 from dynamics.object import ObjectModel
 from dynamics.state import ObjectState
 from estimator.events import StepDetector, StepEvent
@@ -120,11 +120,6 @@ class GaitConfig:
     # (its height follows the planned horizontal motion, as for a robot holding C rigidly);
     # "measured" the height last measured, with zero vertical rate (C's height left free)
     c_height: str = "measured"
-    # with "measured", in SWING_UP, WALK and STOP: the fraction of the gap between the measured
-    # height and the height of C at the nutation target (at the measured spin) that is added to
-    # the height sent. 0: the measured height alone, which holds whatever height a disturbance
-    # left (a V of cables that lifted C stays lifted: the nutation falls and the walk is lost)
-    c_height_pull: float = 0.0
     # the heading WALK holds (deg from world x, counter-clockwise), as a `heading` command before
     # the start; None: the heading the object walks off in. Arms on fixed bases reach along one
     # line only: their deployment names its direction
@@ -150,8 +145,6 @@ class GaitConfig:
             raise ValueError(f"friction must be > 0, got {self.friction}")
         if self.c_height not in ("contact", "measured"):
             raise ValueError(f"c_height must be 'contact' or 'measured', got {self.c_height!r}")
-        if not 0.0 <= self.c_height_pull <= 1.0:
-            raise ValueError(f"c_height_pull must be in [0, 1], got {self.c_height_pull}")
         if self.tilt_mode not in ("model", "y_g"):
             raise ValueError(f"tilt_mode must be 'model' or 'y_g', got {self.tilt_mode!r}")
         if self.heading is not None and not math.isfinite(self.heading):
@@ -379,7 +372,7 @@ class Gait:
         if self._pivot is not None and self.cfg.c_height == "contact":
             h = height_about_contact(self._pivot[0], self._pivot[1], p, v, a)
         if h is None:
-            p[2], v[2], a[2] = self._measured_height(), 0.0, 0.0
+            p[2], v[2], a[2] = self._c_z, 0.0, 0.0
         else:
             p[2], v[2], a[2] = h
         return CSample(t, p, v, a)
@@ -420,16 +413,6 @@ class Gait:
         self._advance(state)
 
     # ---------------------------------------------------------------- internals
-    def _measured_height(self) -> float:
-        """The height of C sent with c_height = "measured": the last measured one, pulled by
-        c_height_pull toward the nutation target's height while the object rocks."""
-        k = self.cfg.c_height_pull
-        if k == 0.0 or self.state is None or self._pivot is None \
-                or self._phase not in ("SWING_UP", "WALK", "STOP"):
-            return self._c_z
-        target = float(self._pivot[0][2]) + height_at(self.obj, self.theta_d, self.state.phi)
-        return self._c_z + k * (target - self._c_z)
-
     def _set_phase(self, phase: str, t: float) -> None:
         if phase != self._phase:
             self._phase = phase

@@ -59,18 +59,6 @@ def test_configuration_puts_C_exactly_where_asked(obj):
     np.testing.assert_allclose(C[:2], [1.0, 2.0], atol=1e-13)
 
 
-@pytest.mark.parametrize("obj", OBJS, ids=lambda o: o.name)
-def test_height_at_is_c_above_g_and_inverts_nutation_at(obj):
-    rng = np.random.default_rng(11)
-    for _ in range(20):
-        q = np.array([*rng.normal(size=2), rng.uniform(-3, 3), rng.uniform(0.05, 1.3),
-                      rng.uniform(-1.2, 1.2)])
-        P = K.points(obj, q)
-        h = K.height_at(obj, q[3], q[4])
-        assert h == pytest.approx(P["C"][2] - P["G"][2], abs=1e-12)
-        assert K.nutation_at(obj, h, q[4]) == pytest.approx(q[3], abs=1e-9)
-
-
 def test_unreachable_height_names_the_limit():
     obj = PRESETS["large-steel"]
     with pytest.raises(ObjectError, match="limit"):

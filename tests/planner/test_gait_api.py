@@ -86,33 +86,6 @@ def test_tip_forward_height_of_c(c0, mode):
         GaitConfig(c_height="free").validate()
 
 
-@pytest.mark.parametrize("pull", [0.0, 0.3, 1.0])
-def test_measured_height_is_pulled_toward_the_nutation_targets_height(pull):
-    """With c_height = "measured", once rocking: the height sent is the measured one plus
-    c_height_pull of the gap to C's height at the nutation target and the measured spin;
-    0 holds whatever height was measured (the tip-forward is never pulled)."""
-    cfg = GaitConfig(nutation=40.0, upright=35.0, c_height_pull=pull)
-    start = _state(0.0, nutation_deg=35.0)
-    g = Gait(LARGE, cfg, start.C)
-    g.update(start)
-    g.command("start", 0.0)
-    lifted = _state(0.5, nutation_deg=30.0, phi=0.2)  # a disturbance raised C
-    g.update(lifted)
-    assert g.phase == "TIP_FORWARD"
-    assert g.sample(0.5).position[2] == pytest.approx(lifted.C[2], abs=1e-12)
-    t = cfg.tip_time + 1.0
-    g.update(_state(t, nutation_deg=30.0, phi=0.2))
-    assert g.phase == "SWING_UP"
-    th = math.radians(40.0)  # C at the nutation target, the same spin
-    target = LARGE.radius * math.sin(th) * (1 - math.cos(0.2)) + LARGE.apex_height * math.cos(th)
-    s = g.sample(t)
-    assert target < lifted.C[2]
-    assert s.position[2] == pytest.approx(lifted.C[2] + pull * (target - lifted.C[2]), abs=1e-12)
-    assert s.velocity[2] == 0.0 and s.acceleration[2] == 0.0
-    with pytest.raises(ValueError, match="c_height_pull"):
-        GaitConfig(c_height_pull=1.5).validate()
-
-
 def test_abort_on_nutation_out_of_bounds_holds_c(c0):
     g = Gait(LARGE, GaitConfig(), c0)
     g.update(_state(0.0))
