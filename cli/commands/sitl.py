@@ -288,7 +288,8 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                 # robots with hardware (an emulator in SITL) move to the start first (prepare)
                 slow = any(c.emulator for c in caps.values())
                 wait_robots(session, robots, 180.0 if slow else 30.0)
-                wait_robots_ok(session, [s.robot_id for s in dep.robots()], 30.0 if slow
+                # as long as a vehicle awaits the planner's first setpoint (await_planner_s)
+                wait_robots_ok(session, [s.robot_id for s in dep.robots()], 90.0 if slow
                                else 10.0)
                 if circle is not None:
                     answers["circle"] = call(session, Keys.ctl("planner", "circle"),

@@ -15,8 +15,9 @@ its deadline before it is stored, so nothing else can reach the vehicle. MAVSDK 
 last setpoint at 20 Hz on its own, which hides a dead producer from PX4's failsafe; so this
 backend has its own watchdog: no fresh setpoint for `hold_after_s` (0.3 s) -> hold where it is,
 for `land_after_s` (3 s) -> land. Before the planner's first setpoint the vehicle holds at its
-start for up to `await_planner_s` (30 s) instead: a planner still loading its kernels on a busy
-machine is not a dead one.
+start for up to `await_planner_s` (90 s) instead: a planner still loading its kernels on a busy
+machine is not a dead one (on 2 cores, beside two emulated vehicles taking off, loading its
+seven cached kernels once took 36 s).
 """
 
 from __future__ import annotations
@@ -116,7 +117,7 @@ class Px4Robot(Robot):
         self.hold_brake_s = float(c.get("hold_brake_s", 0.3))
         if not 0 < self.hold_after_s < self.land_after_s:
             raise RobotError("need 0 < hold_after_s < land_after_s")
-        self.await_planner_s = float(c.get("await_planner_s", 30.0))
+        self.await_planner_s = float(c.get("await_planner_s", 90.0))
         if not self.land_after_s <= self.await_planner_s <= 600.0:
             raise RobotError("need land_after_s <= await_planner_s <= 600 s, got "
                              f"{self.await_planner_s}")
