@@ -20,7 +20,8 @@ The vehicles start in the slack formation in offboard, hooked; then pre-tension,
 
 Prints steps (WALK step records, as the SITL report counts them), the amplitude at the step
 extremes, each vehicle's thrust % (mean, max) and tracking error (rms of |position - target|
-while taut), the largest nutation, whether the object fell, the real-time factor, the stride
+while taut), the largest nutation and the nutation's range while the gait walks
+(nutation_walk_deg), whether the object fell, the real-time factor, the stride
 of the contact point G (dynamics.walk: net_forward_m, forward_per_step_m, travel_heading_deg,
 heading_error_deg, path_turn_deg, as `rockwalk report`), and the swing-up's steps and seconds
 from the start command to the first WALK step.
@@ -161,6 +162,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
     nerr = [0] * len(vehicles)
     thr: list[list[float]] = [[] for _ in vehicles]
     nut_max = 0.0
+    nut_walk = [math.inf, -math.inf]  # the nutation's range while the gait walks
     g_t: list[float] = []  # the contact point's path (truth, 100 Hz): the stride
     g_xy: list[np.ndarray] = []
     t_walk0 = math.nan
@@ -176,6 +178,9 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
             if tr["fell"]:
                 break
             nut_max = max(nut_max, abs(float(tr["q"][3])))
+            if gait.phase == "WALK":
+                th = float(tr["q"][3])
+                nut_walk = [min(nut_walk[0], th), max(nut_walk[1], th)]
             g_t.append(t)
             g_xy.append(np.asarray(tr["G"], float)[:2].copy())
             st = ObjectState(t=t, q=tr["q"], qd=tr["qd"], G=tr["G"], D=tr["D"], C=tr["C"],
@@ -293,6 +298,7 @@ def run(config: Path, duration: float = 60.0, latency_s: float = 0.02,
         "swingup_amplitude_deg_max": float(np.degrees(max(
             (abs(s.extreme) for s in gait.steps if s.phase == "SWING_UP"), default=0.0))),
         "fell": bool(world.fell), "nutation_max_deg": math.degrees(nut_max),
+        "nutation_walk_deg": ([math.degrees(v) for v in nut_walk] if walk else None),
         "phases": list(gait.phases), "flight_phase": flight.phase,
         "abort_reason": next((e.get("reason") for e in gait.events if e.get("kind") == "abort"),
                              None),
