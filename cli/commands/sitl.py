@@ -161,14 +161,19 @@ def wait_stopped(session, emit_line) -> dict:
     tilts no longer take energy out and the rolling loss alone damps the rocking: while each
     new low of the step energy is 5 % under the last, and while the object is being raised,
     the wait goes on (STOP_EXTEND_S past it, up to STOP_WAIT_MAX_S),
-    with a progress line every 10 s. Returns the planner's last status."""
+    with a progress line every 10 s. A status request that times out is asked again (it cut
+    the wait short in RAISE once, on a loaded machine). Returns the planner's last status."""
     from services.bus import call
     from services.messages import Keys
 
     t0 = time.monotonic()
     deadline, best, said, e0, st = t0 + STOP_WAIT_S, float("inf"), t0, None, {}
     while (now := time.monotonic()) < deadline:
-        st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
+        try:
+            st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
+        except TimeoutError:  # a planner busy for a moment: ask again until the deadline
+            time.sleep(0.5)
+            continue
         if st.get("phase") in ("IDLE", "ABORT"):
             break
         if st.get("phase") == "RAISE":  # a few seconds from IDLE: never cut it short
@@ -325,7 +330,11 @@ def run_sitl(setting: str, robot_type: str | None, duration: float, out: Path,
                 st = wait_stopped(session, launcher.emit)
                 if flying:  # slacken the cables and land (planner.flight), then disarm
                     for _ in range(60):
-                        st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
+                        try:
+                            st = call(session, Keys.ctl("planner", "status"), {}, timeout=1.0)
+                        except TimeoutError:
+                            time.sleep(0.5)
+                            continue
                         if (st.get("flight") or {}).get("phase") == "DONE":
                             break
                         time.sleep(0.5)
